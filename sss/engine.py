@@ -140,21 +140,24 @@ class RunPlan:
         return min(kernel.CHUNK_SIZE, self.photons - c * kernel.CHUNK_SIZE)
 
     def empty_tally(self, batch: int | None = None) -> tuple[np.ndarray, ...]:
-        """Zeroed tally arrays of one group (or slots of ``batch`` chunks).
+        """Zeroed tally arrays of one group (or uninitialized slots of ``batch`` chunks,
+        which :func:`sss.kernel.run_block` zeroes itself).
 
-        ``(tab, order, scalars, absorbed, nee_tab, nee_order)``; the next-event arrays
-        are placeholders of size 1 when that estimator is off.
+        ``(tab, order, scalars, absorbed, nee_tab, nee_order)`` with the layouts of
+        :mod:`sss.kernel`; the next-event arrays are placeholders of size 1 when that
+        estimator is off.
         """
         o, p, k, L = self.theta_o_bins, self.phi_bins, self.max_order, self.tau.size
         lead = () if batch is None else (batch,)
+        make = np.zeros if batch is None else np.empty
         eo, ep, ek = (o, p, k) if self.nee else (1, 1, 1)
         return (
-            np.zeros((*lead, 8, o, p)),
-            np.zeros((*lead, 2, k, o, p)),
-            np.zeros((*lead, kernel.N_SCALARS)),
-            np.zeros((*lead, 2, L)),
-            np.zeros((*lead, 8, eo, ep)),
-            np.zeros((*lead, 2, ek, eo, ep)),
+            make((*lead, o, p, 8)),
+            make((*lead, 2, k, o, p)),
+            make((*lead, kernel.N_SCALARS)),
+            make((*lead, 2, L)),
+            make((*lead, 8, eo, ep)),
+            make((*lead, 2, ek, eo, ep)),
         )
 
 
@@ -322,15 +325,22 @@ def run_many(
                 first.max_interactions, *slots[:4], first.nee, esc_top, esc_bottom,
                 first.cos_phi, first.sin_phi, *slots[4:],
             )  # fmt: skip
-            for k, (i, t, c) in enumerate(batch):  # chunk order within each group
-                key = (t, c // GROUP_CHUNKS)
+            k0 = 0
+            while k0 < nb:  # runs of chunks of one group, added in chunk order
+                i, t, c = batch[k0]
+                j = c // GROUP_CHUNKS
+                key = (t, j)
+                k1 = k0 + 1
+                while k1 < nb and batch[k1][:2] == (i, t) and batch[k1][2] // GROUP_CHUNKS == j:
+                    k1 += 1
                 out = outs[i]
                 if key not in out:
                     out[key] = plans[i].empty_tally()
-                for acc, slot in zip(out[key], slots, strict=True):
-                    acc[...] += slot[k]
-                if done is not None and last[i] == b0 + k:
-                    done(i)
+                kernel.add_slots(*out[key], *slots, k0, k1)
+                for k in range(k0, k1):
+                    if done is not None and last[batch[k][0]] == b0 + k:
+                        done(batch[k][0])
+                k0 = k1
             if progress is not None:
                 progress(int(b_phot.sum()))
     finally:
@@ -524,7 +534,7 @@ def _assemble(plan: RunPlan, tab, order, scal, absorbed, nee_tab, nee_order, wal
     N = photons
 
     def table(i_sum):
-        m, e = _mean_stderr(tab[:, i_sum], tab[:, i_sum + 1], N)
+        m, e = _mean_stderr(tab[..., i_sum], tab[..., i_sum + 1], N)
         return m / omega, e / omega
 
     brdf, brdf_se = table(0)

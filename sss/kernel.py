@@ -15,14 +15,17 @@ azimuth of PHYSICS.md section 1 (0 = light side, pi = mirror side), above and be
 
 Per-chunk tally slots (one row per chunk of the block):
 
-- ``tab``: ``(B, 8, O, P)``: 0/1 weight and squared weight leaving the top into a bin,
+- ``tab``: ``(B, O, P, 8)``: per exit bin, 0/1 weight and squared weight leaving the top,
   2/3 the same through the bottom, 4/5 top with exactly one scattering and no internal
-  reflection (direct single scatter), 6/7 the same through the bottom.
+  reflection (direct single scatter), 6/7 the same through the bottom (the eight sums of
+  a bin share one cache line).
 - ``order``: ``(B, 2, K, O, P)`` weight by scattering order, top (0) and bottom (1).
 - ``scalars``: ``(B, N_SCALARS)``, see the ``S_*`` indices.
 - ``absorbed``: ``(B, 2, L)`` weight and per-photon squared weight absorbed per layer.
 
 Each photon leaves at most once, so per-photon sums of squares give exact variances.
+:func:`run_block` zeroes each chunk's slots just before its walk, so the slots are written
+while they are in the cache.
 """
 
 from __future__ import annotations
@@ -33,9 +36,17 @@ from numba import njit, prange
 from .fresnel import fresnel_crossing
 from .nee import nee_event
 from .phase import hg_sample
-from .rng import next_double, next_exponential, stream_state
+from .rng import exponential, stream_tuple, uniform
 
-__all__ = ["run_block", "walk_chunk", "floor_kernel", "scatter", "N_SCALARS", "CHUNK_SIZE"]
+__all__ = [
+    "run_block",
+    "walk_chunk",
+    "add_slots",
+    "floor_kernel",
+    "scatter",
+    "N_SCALARS",
+    "CHUNK_SIZE",
+]
 
 #: Photons per chunk (one random stream each). Part of the result's identity.
 CHUNK_SIZE = 4096
@@ -133,8 +144,9 @@ def _cos_sin_psi(u: float) -> tuple[float, float]:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def scatter(state, ux: float, uy: float, uz: float, g: float) -> tuple[float, float, float]:
-    """New direction after a Henyey-Greenstein scattering event (2 random draws).
+def scatter(st, ux: float, uy: float, uz: float, g: float):
+    """New direction and random state ``(ux, uy, uz, st)`` after a Henyey-Greenstein
+    scattering event (2 random draws from the state tuple ``st``, :mod:`sss.rng`).
 
     The polar cosine ``ct`` comes from :func:`sss.phase.hg_sample`, the azimuth ``psi``
     is uniform (its cosine and sine from :func:`_cos_sin_psi`), and the direction is
@@ -142,18 +154,20 @@ def scatter(state, ux: float, uy: float, uz: float, g: float) -> tuple[float, fl
     old direction is taken as the z axis), their two divisions by ``sqrt(1 - uz^2)`` and
     the sine of the polar angle merged into one factor ``f = sqrt((1 - ct^2) / (1 - uz^2))``.
     """
-    ct = hg_sample(next_double(state), g)
-    cp, sp = _cos_sin_psi(next_double(state))
+    xi, st = uniform(st)
+    ct = hg_sample(xi, g)
+    xi, st = uniform(st)
+    cp, sp = _cos_sin_psi(xi)
     st2 = max(0.0, 1.0 - ct * ct)
     if abs(uz) > 0.99999:
-        st = np.sqrt(st2)
-        return st * cp, st * sp, (ct if uz > 0.0 else -ct)
+        sin_t = np.sqrt(st2)
+        return sin_t * cp, sin_t * sp, (ct if uz > 0.0 else -ct), st
     w = 1.0 - uz * uz
     f = np.sqrt(st2 / w)
     nux = f * (ux * uz * cp - uy * sp) + ux * ct
     nuy = f * (uy * uz * cp + ux * sp) + uy * ct
     nuz = uz * ct - f * cp * w
-    return nux, nuy, nuz
+    return nux, nuy, nuz, st
 
 
 @njit(cache=True, error_model="numpy")
@@ -193,7 +207,7 @@ def walk_chunk(
     n_photons, seed, stream_id, max_order, max_interactions : int
         Packets to launch, random stream key, order entries, interaction cap.
     tab, order, scalars, absorbed : numpy.ndarray
-        This chunk's tally slots (``(8, O, P)``, ``(2, K, O, P)``, ``(N_SCALARS,)``,
+        This chunk's tally slots (``(O, P, 8)``, ``(2, K, O, P)``, ``(N_SCALARS,)``,
         ``(2, L)``), accumulated into.
     nee : bool
         Also score the next-event estimator (:mod:`sss.nee`) at every scattering event.
@@ -204,10 +218,10 @@ def walk_chunk(
     cos_phi, sin_phi : numpy.ndarray
         Cosines and sines of the azimuth bin centres, ``(P,)``.
     nee_tab, nee_order : numpy.ndarray
-        Next-event slots ``(8, O, P)`` (like ``tab``, values at bin centres) and
+        Next-event slots ``(8, O, P)`` (sums like ``tab``'s, values at bin centres) and
         ``(2, K, O, P)``; unused (any shape) when ``nee`` is False.
     """
-    state = stream_state(seed, stream_id)
+    st = stream_tuple(seed, stream_id)  # the random state, kept in registers
     bottom_open = not np.isinf(tau[tau.shape[0] - 1])
     nee_buf = np.zeros((2, nee_tab.shape[1], nee_tab.shape[2]))
     buf_top = nee_buf[0]
@@ -225,8 +239,8 @@ def walk_chunk(
         return
     ux0 = -np.sqrt(max(0.0, 1.0 - cos_i * cos_i)) * n[0] / n[1]
     photon_abs = np.zeros(n_layers)
-    n_theta = tab.shape[1]
-    n_phi = tab.shape[2]
+    n_theta = tab.shape[0]
+    n_phi = tab.shape[1]
     cos_t, cos_p, sin_p, guess_t, guess_p = _bin_tables(n_theta, n_phi)
     cells_t = float(_CELLS * n_theta)  # guess-table cells per unit of exit cosine
     cells_p = 0.5 * _CELLS * n_phi  # per unit of 1 - ux / (|ux| + |uy|)
@@ -248,7 +262,7 @@ def walk_chunk(
         a_k = albedo[0]
         g_k = g[0]
         abs_k = 0.0
-        s = next_exponential(state)  # remaining optical path (mean free paths)
+        s, st = exponential(st)  # remaining optical path (mean free paths)
         while True:
             # Free flights and interactions inside the current layer, until the remaining
             # optical path reaches an interface. The depth it reaches is compared with the
@@ -276,17 +290,18 @@ def walk_chunk(
                             esc_bottom, True, cos_phi, sin_phi, layer, d, tau_k, ux, uy, uz,
                             g_k, w, direct, buf_bottom, order_bottom, ko, single_bottom,
                         )  # fmt: skip
-                ux, uy, uz = scatter(state, ux, uy, uz, g_k)
+                ux, uy, uz, st = scatter(st, ux, uy, uz, g_k)
                 if w < ROULETTE_THRESHOLD or steps >= max_interactions:
                     rare = True
                     break
-                s = next_exponential(state)  # remaining optical path (mean free paths)
+                s, st = exponential(st)  # remaining optical path (mean free paths)
                 d_new = d + s * uz
             if rare:
                 if w < ROULETTE_THRESHOLD:  # unbiased Russian roulette
                     if w == 0.0:
                         break
-                    if next_double(state) * ROULETTE_M < 1.0:
+                    xi, st = uniform(st)
+                    if xi * ROULETTE_M < 1.0:
                         gain += w * (ROULETTE_M - 1.0)
                         w *= ROULETTE_M
                     else:
@@ -295,7 +310,7 @@ def walk_chunk(
                 if steps >= max_interactions:
                     truncated += w
                     break
-                s = next_exponential(state)
+                s, st = exponential(st)
                 continue
             # Reach the interface; carry the rest of the optical path across it.
             down = uz > 0.0
@@ -306,7 +321,11 @@ def walk_chunk(
             c_out = abs(uz)
             if n1 != n2:
                 r, c_t = fresnel_crossing(c_out, n1, n2)
-                if r >= 1.0 or next_double(state) < r:
+                reflect = r >= 1.0  # total internal reflection draws no number
+                if not reflect:
+                    xi, st = uniform(st)
+                    reflect = xi < r
+                if reflect:
                     uz = -uz  # Fresnel reflection back into the layer
                     reflected = True
                     continue
@@ -343,12 +362,12 @@ def walk_chunk(
                         ip += 1
                     while ip > 0 and cos_p[ip] * a - sin_p[ip] * ux < 0.0:
                         ip -= 1
-                tab[2 * side, it, ip] += w
-                tab[2 * side + 1, it, ip] += ww
+                tab[it, ip, 2 * side] += w
+                tab[it, ip, 2 * side + 1] += ww
                 order[side, min(steps, max_order) - 1, it, ip] += w
                 if steps == 1 and not reflected:  # direct single scatter
-                    tab[4 + 2 * side, it, ip] += w
-                    tab[5 + 2 * side, it, ip] += ww
+                    tab[it, ip, 4 + 2 * side] += w
+                    tab[it, ip, 5 + 2 * side] += ww
                 k = S_R_DIFFUSE if side == 0 else S_T_DIFFUSE
                 scalars[k] += w
                 scalars[k + 1] += ww
@@ -410,10 +429,18 @@ def run_block(
     ``(S, L)``, ``n`` is ``(S, L + 2)`` and ``esc_top``/``esc_bottom`` ``(S, L, 10, O)``, and
     chunk ``b`` walks scene ``task_scene[b]`` at incidence cosine ``task_cos_i[b]`` with
     ``task_photons[b]`` photons from stream ``(task_seed[b], task_stream[b])``. The slot
-    arrays have the block size as their first axis and must be zeroed.
+    arrays have the block size as their first axis; each chunk's slots are zeroed here,
+    just before its walk, so they need not be initialized (and are in the cache when the
+    walk writes them).
     """
     for b in prange(task_cos_i.shape[0]):
         k = task_scene[b]
+        tab[b][...] = 0.0
+        order[b][...] = 0.0
+        scalars[b][...] = 0.0
+        absorbed[b][...] = 0.0
+        nee_tab[b][...] = 0.0
+        nee_order[b][...] = 0.0
         walk_chunk(
             tau[k],
             albedo[k],
@@ -439,19 +466,41 @@ def run_block(
         )
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _add_into(acc, part):
+    a = acc.reshape(acc.size)
+    b = part.reshape(part.size)
+    for i in range(a.size):
+        a[i] += b[i]
+
+
+@njit(cache=True, error_model="numpy")
+def add_slots(tab, order, scalars, absorbed, nee_tab, nee_order, s_tab, s_order, s_scalars,
+              s_absorbed, s_nee_tab, s_nee_order, k0, k1):  # fmt: skip
+    """Add the chunk slots ``k0 .. k1 - 1`` of a block, one after the other, into one
+    group's tallies (the canonical chunk-order sum of :func:`sss.engine.run_many`)."""
+    for k in range(k0, k1):
+        _add_into(tab, s_tab[k])
+        _add_into(order, s_order[k])
+        _add_into(scalars, s_scalars[k])
+        _add_into(absorbed, s_absorbed[k])
+        _add_into(nee_tab, s_nee_tab[k])
+        _add_into(nee_order, s_nee_order[k])
+
+
 @njit(cache=True, error_model="numpy")
 def _floor_chunk(n_interactions, g, seed, stream_id):
     """``n_interactions`` free paths and scatterings of one packet (no boundaries, no
     tallies). All three direction cosines feed the result, so the compiler cannot drop
     any part of the rotation."""
-    state = stream_state(seed, stream_id)
+    st = stream_tuple(seed, stream_id)
     ux = 0.0
     uy = 0.0
     uz = 1.0
     acc = 0.0
     for _ in range(n_interactions):
-        s = next_exponential(state)
-        ux, uy, uz = scatter(state, ux, uy, uz, g)
+        s, st = exponential(st)
+        ux, uy, uz, st = scatter(st, ux, uy, uz, g)
         acc += s * uz
     return acc + ux + uy
 
@@ -461,7 +510,7 @@ def floor_kernel(n_chunks, interactions_per_chunk, g, seed):
     """The irreducible work of interactions only: random draws, free path, HG sample,
     azimuth and rotation.
 
-    The same code as the walk (:func:`sss.rng.next_exponential`, :func:`scatter`), run
+    The same code as the walk (:func:`sss.rng.exponential`, :func:`scatter`), run
     from a ``prange`` like :func:`run_block` so that both are compiled alike. Used by the
     benchmark as the speed floor the engine is compared with.
     """

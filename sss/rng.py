@@ -17,7 +17,10 @@ comparison, the rest go through the exact wedge test (an ``exp``) or, for the ba
 layer, the tail ``r - log(u)``. The result is exactly exponential up to the 52-bit
 resolution of the point, and never 0.
 
-The state is a ``uint64`` array of length 4 owned by one chunk.
+The state is four ``uint64`` words owned by one chunk. The kernel keeps them in a tuple
+(``st``, passed and returned by value: :func:`u64`, :func:`uniform`, :func:`exponential`)
+so that they stay in registers between draws; :func:`stream_state` and the ``next_*``
+functions hold the same state in a ``uint64`` array of length 4.
 """
 
 from __future__ import annotations
@@ -25,7 +28,18 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["RNG_NAME", "stream_state", "next_u64", "next_double", "next_exponential", "splitmix64"]
+__all__ = [
+    "RNG_NAME",
+    "stream_state",
+    "stream_tuple",
+    "u64",
+    "uniform",
+    "exponential",
+    "next_u64",
+    "next_double",
+    "next_exponential",
+    "splitmix64",
+]
 
 RNG_NAME = (
     "xoshiro256+ (SplitMix64-seeded per (seed, stream); 52-bit uniforms, ziggurat exponentials)"
@@ -72,12 +86,16 @@ def stream_state(seed: int, stream_id: int) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def next_u64(state: np.ndarray) -> np.uint64:
-    """Advance the stream and return its next 64-bit output (upper bits are the best)."""
-    s0 = state[0]
-    s1 = state[1]
-    s2 = state[2]
-    s3 = state[3]
+def stream_tuple(seed: int, stream_id: int):
+    """The state of :func:`stream_state` as a tuple of four ``uint64`` words."""
+    state = stream_state(seed, stream_id)
+    return (state[0], state[1], state[2], state[3])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def u64(st):
+    """Next 64-bit output and the advanced state ``(x, st)`` (upper bits are the best)."""
+    s0, s1, s2, s3 = st
     result = s0 + s3
     t = s1 << _S17
     s2 ^= s0
@@ -86,17 +104,30 @@ def next_u64(state: np.ndarray) -> np.uint64:
     s0 ^= s3
     s2 ^= t
     s3 = (s3 << _S45) | (s3 >> _S19)
-    state[0] = s0
-    state[1] = s1
-    state[2] = s2
-    state[3] = s3
-    return result
+    return result, (s0, s1, s2, s3)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def uniform(st):
+    """A double uniformly distributed in (0, 1) and the advanced state ``(u, st)``."""
+    x, st = u64(st)
+    return (float(x >> _S12) + 0.5) * _TO_DOUBLE, st
+
+
+@njit(cache=True, error_model="numpy")
+def next_u64(state: np.ndarray) -> np.uint64:
+    """Advance the array state and return its next 64-bit output."""
+    x, st = u64((state[0], state[1], state[2], state[3]))
+    state[0], state[1], state[2], state[3] = st
+    return x
 
 
 @njit(cache=True, error_model="numpy")
 def next_double(state: np.ndarray) -> float:
-    """Advance the stream and return a double uniformly distributed in (0, 1)."""
-    return (float(next_u64(state) >> _S12) + 0.5) * _TO_DOUBLE
+    """Advance the array state and return a double uniformly distributed in (0, 1)."""
+    u, st = uniform((state[0], state[1], state[2], state[3]))
+    state[0], state[1], state[2], state[3] = st
+    return u
 
 
 def _ziggurat_tables():
@@ -133,16 +164,25 @@ _ZIG_R, _ZIG_K, _ZIG_W, _ZIG_F = _ziggurat_tables()
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def next_exponential(state: np.ndarray) -> float:
-    """Advance the stream and return an exponential variate of mean 1 (ziggurat)."""
+def exponential(st):
+    """An exponential variate of mean 1 (ziggurat) and the advanced state ``(x, st)``."""
     while True:
-        b = next_u64(state)
+        b, st = u64(st)
         i = int(b >> _S56)  # layer, from the top 8 bits
         j = (b >> _S4) & _M52  # point in the layer, from the next 52 bits
         x = (float(j) + 0.5) * _ZIG_W[i]
         if j < _ZIG_K[i]:
-            return x
+            return x, st
+        u, st = uniform(st)
         if i == 0:  # beyond the base box: the tail past r
-            return _ZIG_R - np.log(next_double(state))
-        if _ZIG_F[i] + next_double(state) * (_ZIG_F[i - 1] - _ZIG_F[i]) < np.exp(-x):
-            return x
+            return _ZIG_R - np.log(u), st
+        if _ZIG_F[i] + u * (_ZIG_F[i - 1] - _ZIG_F[i]) < np.exp(-x):
+            return x, st
+
+
+@njit(cache=True, error_model="numpy")
+def next_exponential(state: np.ndarray) -> float:
+    """Advance the array state and return an exponential variate of mean 1."""
+    x, st = exponential((state[0], state[1], state[2], state[3]))
+    state[0], state[1], state[2], state[3] = st
+    return x
