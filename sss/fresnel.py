@@ -32,6 +32,7 @@ from numba import njit
 __all__ = [
     "fresnel_sp",
     "fresnel_crossing",
+    "fresnel_fraction",
     "fresnel_reflectance",
     "refracted_cos",
     "reflectance",
@@ -81,6 +82,38 @@ def fresnel_crossing(cos_i: float, n1: float, n2: float) -> tuple[float, float]:
         return 1.0, -1.0
     r_s, r_p = _amplitudes(cos_i, cos_t, n1, n2)
     return 0.5 * (r_s * r_s + r_p * r_p), cos_t
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def fresnel_fraction(cos_i: float, eta: float) -> tuple[float, float, float]:
+    """The unpolarized reflectance as a fraction, for a test without division (kernel).
+
+    The stable cosine form divided through by ``n2`` (``eta = n1 / n2``): with
+    ``A, B = eta c_1 -+ c_2`` and ``C, D = c_1 -+ eta c_2``, ``r_s = A / B``,
+    ``r_p = C / D`` and ``F = (A^2 D^2 + C^2 B^2) / (2 B^2 D^2)``, so that a uniform
+    ``xi`` reflects when ``xi * den < num``.
+
+    Returns
+    -------
+    tuple of float
+        ``(num, den, cos_t)`` with ``F = num / den`` and ``den > 0``; ``(1.0, 1.0, -1.0)``
+        under total internal reflection, and ``(1.0, 1.0, cos_t)`` in the grazing limit
+        where both cosines vanish.
+    """
+    sin2_t = eta * eta * (1.0 - cos_i * cos_i)
+    if sin2_t > 1.0:
+        return 1.0, 1.0, -1.0
+    cos_t = np.sqrt(1.0 - sin2_t)
+    a = eta * cos_i - cos_t
+    b = eta * cos_i + cos_t
+    c = cos_i - eta * cos_t
+    d = cos_i + eta * cos_t
+    b2 = b * b
+    d2 = d * d
+    den = 2.0 * b2 * d2
+    if den == 0.0:
+        return 1.0, 1.0, cos_t
+    return a * a * d2 + c * c * b2, den, cos_t
 
 
 @njit(cache=True, error_model="numpy")

@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .fresnel import fresnel_crossing
+from .fresnel import fresnel_crossing, fresnel_fraction
 from .nee import nee_event
 from .phase import hg_sample
 from .rng import exponential, stream_tuple, uniform
@@ -238,6 +238,12 @@ def walk_chunk(
     if w_in <= 0.0:
         return
     ux0 = -np.sqrt(max(0.0, 1.0 - cos_i * cos_i)) * n[0] / n[1]
+    # Index ratios n1 / n2 of the interface below (eta_down) and above (eta_up) each layer
+    eta_down = np.empty(tau.shape[0])
+    eta_up = np.empty(tau.shape[0])
+    for k in range(tau.shape[0]):
+        eta_down[k] = n[k + 1] / n[k + 2]
+        eta_up[k] = n[k + 1] / n[k]
     photon_abs = np.zeros(n_layers)
     n_theta = tab.shape[0]
     n_phi = tab.shape[1]
@@ -316,21 +322,19 @@ def walk_chunk(
             down = uz > 0.0
             s = max(0.0, s - ((tau_k - d) if down else -d) / uz)
             d = tau_k if down else 0.0
-            n1 = n[layer + 1]
-            n2 = n[layer + 2] if down else n[layer]
+            eta = eta_down[layer] if down else eta_up[layer]  # n1 / n2
             c_out = abs(uz)
-            if n1 != n2:
-                r, c_t = fresnel_crossing(c_out, n1, n2)
-                reflect = r >= 1.0  # total internal reflection draws no number
+            if eta != 1.0:
+                num, den, c_t = fresnel_fraction(c_out, eta)
+                reflect = c_t < 0.0  # total internal reflection draws no number
                 if not reflect:
                     xi, st = uniform(st)
-                    reflect = xi < r
+                    reflect = xi * den < num  # xi < F
                 if reflect:
                     uz = -uz  # Fresnel reflection back into the layer
                     reflected = True
                     continue
-                eta = n1 / n2  # Snell: the tangential part scales by n1 / n2
-                ux *= eta
+                ux *= eta  # Snell: the tangential part scales by n1 / n2
                 uy *= eta
                 uz = c_t if down else -c_t
                 c_out = c_t

@@ -11,6 +11,8 @@ import pytest
 from sss.fresnel import (
     conductor_reflectance,
     critical_angle,
+    fresnel_crossing,
+    fresnel_fraction,
     fresnel_reflectance,
     fresnel_sp,
     reflectance,
@@ -249,6 +251,23 @@ def test_njit_scalars_agree_with_array_wrappers():
         assert fresnel_sp(c[k], n1[k], n2[k]) == (rs[k], rp[k])
         assert refracted_cos(c[k], n1[k], n2[k]) == ct[k]
         assert reflectance(float(c[k]), float(n1[k]), float(n2[k])) == r[k]
+
+
+def test_kernel_fraction_form_matches_crossing():
+    """The division-free form the kernel tests against (F = num / den) is the same
+    reflectance and refracted cosine, TIR and the grazing limit included."""
+    rng = np.random.default_rng(2)
+    c = np.concatenate([rng.random(2000), [0.0, 1.0, 1e-300]])
+    for n1, n2 in ((1.0, 1.5), (1.5, 1.0), (1.33, 1.5), (3.5, 1.0), (1.0, 3.5), (1.5, 1.33)):
+        for ck in c:
+            r, ct = fresnel_crossing(ck, n1, n2)
+            num, den, ct2 = fresnel_fraction(ck, n1 / n2)
+            assert den > 0.0
+            if ct < 0.0:
+                assert (num, den, ct2) == (1.0, 1.0, -1.0)
+                continue
+            assert ct2 == pytest.approx(ct, rel=1e-15, abs=1e-15)
+            assert num / den == pytest.approx(r, rel=1e-13, abs=1e-15)
 
 
 def test_wrapper_shapes_and_types():
