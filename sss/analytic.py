@@ -41,7 +41,7 @@ from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 from numpy.polynomial.legendre import leggauss
 from numpy.typing import ArrayLike, NDArray
 
@@ -56,6 +56,7 @@ __all__ = [
     "bin_average",
     "single_scatter_brdf_table",
     "single_scatter_btdf_table",
+    "single_scatter_tables",
     "chandrasekhar_h",
     "chandrasekhar_brdf",
     "chandrasekhar_reflectance",
@@ -1025,6 +1026,88 @@ def single_scatter_btdf_table(
         Shape ``(T, O, P)``, 1/sr.
     """
     return _single_scatter_table(stack, theta_i, theta_o_edges, phi_edges, n_quad, False)
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def _tables_many(
+    task_case, task_angle, task_reflect, cos_i, sin_i, cos_theta, sin_theta, w_theta,
+    bin_theta, cos_phi, w_phi, bin_phi, w_phi_bin, tau, alb, g, n, out,
+):  # fmt: skip
+    """:func:`_table_kernel` for many (case, angle, side) tasks in parallel.
+
+    ``tau``, ``alb``, ``g`` are ``(C, L)``, ``n`` is ``(C, L + 2)``; task ``k`` adds the
+    table of case ``task_case[k]`` at incidence ``task_angle[k]`` into
+    ``out[task_case[k], task_reflect[k], task_angle[k]]`` of ``out[C, 2, T, O, P]``
+    (side 1 = reflection). Every task writes its own slice.
+    """
+    for k in prange(task_case.size):
+        c, t, r = task_case[k], task_angle[k], task_reflect[k]
+        _table_kernel(
+            r == 1, cos_i[t], sin_i[t], cos_theta, sin_theta, w_theta, bin_theta, cos_phi,
+            w_phi, bin_phi, w_phi_bin, tau[c], alb[c], g[c], n[c], out[c, r, t],
+        )  # fmt: skip
+
+
+def single_scatter_tables(
+    stacks: Sequence[Stack],
+    theta_i: ArrayLike,
+    theta_o_edges: ArrayLike,
+    phi_edges: ArrayLike,
+    n_quad: int = 16,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`single_scatter_brdf_table` and :func:`single_scatter_btdf_table` of many
+    stacks at once (the cases of a sweep), computed in parallel on numba threads.
+
+    The numbers are those of the two single-stack functions (same rules, same kernel).
+
+    Parameters
+    ----------
+    stacks : sequence of Stack
+        The stacks, all with the same number of layers.
+    theta_i : array_like
+        Incident polar angles, degrees in [0, 90]; ``T`` values.
+    theta_o_edges, phi_edges : array_like
+        Table edges in degrees (see :func:`bin_average`).
+    n_quad : int
+        Gauss-Legendre points per bin and dimension.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``(brdf, btdf)``, each of shape ``(C, T, O, P)``, 1/sr.
+    """
+    if not stacks:
+        raise ValueError("stacks must hold at least one Stack")
+    arrays = [s.arrays() for s in stacks]
+    if len({a[0].size for a in arrays}) != 1:
+        raise ValueError("stacks must all have the same number of layers")
+    tau, alb, g, n = (np.stack([a[k] for a in arrays]) for k in range(4))
+    ti = np.atleast_1d(_check_theta("theta_i", theta_i))
+    if ti.ndim != 1:
+        raise ValueError("theta_i must be a scalar or a 1-D array (degrees)")
+    cos_i, sin_i = _outside_cos_sin(ti)
+    t_edges = _check_edges("theta_o_edges", theta_o_edges, 90.0)
+    p_edges = _check_edges("phi_edges", phi_edges, 180.0)
+    out = np.zeros((len(stacks), 2, ti.size, t_edges.size - 1, p_edges.size - 1))
+    # the cases that share a quadrature rule (the same critical angles) run together
+    groups: dict[tuple, list[tuple[int, int]]] = {}
+    for c, stack in enumerate(stacks):
+        for side, n_view in ((1, n[c, 0]), (0, n[c, -1])):
+            if side == 0 and stack.semi_infinite:
+                continue
+            bps = tuple(_critical_angles(n[c, 1:-1], n_view))
+            groups.setdefault(bps, []).append((c, side))
+    for bps, members in groups.items():
+        _, rule = _check_table(ti, t_edges, p_edges, n_quad, bps)
+        tasks = np.array([(c, t, side) for c, side in members for t in range(ti.size)])
+        _tables_many(
+            tasks[:, 0], tasks[:, 1], tasks[:, 2], cos_i, sin_i, rule.cos_theta,
+            rule.sin_theta, rule.w_theta, rule.bin_theta, rule.cos_phi, rule.w_phi,
+            rule.bin_phi, rule.w_phi_bin, tau, alb, g, n, out,
+        )  # fmt: skip
+        for c, side in members:
+            out[c, side] /= rule.norm
+    return out[:, 1], out[:, 0]
 
 
 # --------------------------------------------------------------------------------------

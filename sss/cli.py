@@ -306,23 +306,35 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
     pending = {idx: len(p.groups()) for idx, p in case_plans}
     partial: dict[int, dict] = {idx: {} for idx in pending}
     seconds: dict[int, float] = dict.fromkeys(pending, 0.0)
+    case0 = None  # (Result, analytic single-scatter BRDF) of case 0, when run here
     try:
         jobs = split_jobs(case_plans, executor.workers)
-        for job, tallies, sec in executor.run(jobs, progress=prog.photons_done):
-            idx = job.case_index
-            partial[idx].update(tallies)
-            seconds[idx] += sec
-            pending[idx] -= len(job.groups)
-            if pending[idx] > 0:
+        for wave in executor.run_waves(jobs, progress=prog.photons_done):
+            finished = []
+            for job, tallies, sec in wave:
+                idx = job.case_index
+                partial[idx].update(tallies)
+                seconds[idx] += sec
+                pending[idx] -= len(job.groups)
+                if pending[idx] == 0:
+                    finished.append(idx)
+            if not finished:
                 continue
-            case = by_case[idx]
-            res = assemble(plans[idx], partial.pop(idx), seconds[idx])
-            res.info["case_label"] = case.label
-            edges = (res.theta_o_edges, res.phi_edges)
-            brdf1 = analytic.single_scatter_brdf_table(case.stack, res.theta_i, *edges)
-            btdf1 = analytic.single_scatter_btdf_table(case.stack, res.theta_i, *edges)
-            writer.commit(idx, res, case.params, case.channel or "", brdf1, btdf1)
-            prog.case_done(case.label, seconds[idx])
+            # the cases finished together: assembled, their analytic single-scatter
+            # tables computed in one parallel call, then each committed
+            results = [assemble(plans[idx], partial.pop(idx), seconds[idx]) for idx in finished]
+            first = results[0]
+            brdf1, btdf1 = analytic.single_scatter_tables(
+                [by_case[idx].stack for idx in finished], first.theta_i,
+                first.theta_o_edges, first.phi_edges,
+            )  # fmt: skip
+            for k, (idx, res) in enumerate(zip(finished, results, strict=True)):
+                case = by_case[idx]
+                res.info["case_label"] = case.label
+                writer.commit(idx, res, case.params, case.channel or "", brdf1[k], btdf1[k])
+                if idx == 0:  # kept for the figure
+                    case0 = (res, brdf1[k])
+                prog.case_done(case.label, seconds[idx])
     except KeyboardInterrupt:
         prog.close()
         writer.close()
@@ -337,27 +349,33 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
     prog.close()
     writer.close()
 
-    from .io import load
+    if case0 is None:  # case 0 was done by an earlier run, or by a cheap model
+        from .io import load
 
-    loaded = load(out)
-    first = loaded.case(0)
+        loaded = load(out)
+        case0 = (loaded.case(0), loaded.brdf_single_analytic[0])
+    first, brdf1 = case0
     png = out.with_suffix(".png")
-    brdf1 = loaded.brdf_single_analytic[0]
     label = plan.cases[0].label
     title = f"{plan.source.stem}" + (f" (case 0: {label})" if label else "")
     plot_brdf(first, png, analytic_single=brdf1, title=title)
     if not quiet:
+        import h5py
+
+        names = ("R_diffuse", "R_diffuse_stderr", "T_diffuse", "T_diffuse_stderr", "wall_time")
+        with h5py.File(out, "r") as f:  # only the columns of the summary
+            col = {name: f[name][()] for name in names}
         if len(plan.cases) == 1:
             print(summary_table(first))
         else:
             print(f"{'case':>5s}  {'R_diffuse(theta_i[0])':>24s}  {'T_diffuse':>20s}  params")
             for i, case in enumerate(plan.cases):
-                r = loaded.R_diffuse[i, 0]
-                rs = loaded.R_diffuse_stderr[i, 0]
-                t = loaded.T_diffuse[i, 0]
-                ts = loaded.T_diffuse_stderr[i, 0]
+                r = col["R_diffuse"][i, 0]
+                rs = col["R_diffuse_stderr"][i, 0]
+                t = col["T_diffuse"][i, 0]
+                ts = col["T_diffuse_stderr"][i, 0]
                 print(f"{i:5d}  {r:12.5f} +- {rs:8.5f}  {t:9.5f} +- {ts:8.5f}  {case.label}")
-        total_wall = float(np.nansum(loaded.wall_time))
+        total_wall = float(np.nansum(col["wall_time"]))
         print(f"wrote {out} ({len(plan.cases)} case(s), {total_wall:.2f} s simulated) and {png}")
     return EXIT_OK
 

@@ -9,6 +9,7 @@ can hand groups to other executors and get the same bits back.
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 import time
@@ -21,7 +22,7 @@ import numpy as np
 from . import kernel
 from .analytic import omega_perp
 from .escape import escape_tables
-from .fresnel import reflectance
+from .fresnel import fresnel_reflectance
 from .result import Result
 from .rng import RNG_NAME
 from .stack import Stack
@@ -436,10 +437,17 @@ def assemble(plan: RunPlan, group_tallies: dict, wall_time: float) -> Result:
     missing = [key for key in plan.groups() if key not in group_tallies]
     if missing:
         raise ValueError(f"group tallies missing for (angle, group) {missing[:5]}")
-    totals = [np.stack([a] * plan.theta_i.size) for a in plan.empty_tally()]
-    for t, j in plan.groups():
-        for total, part in zip(totals, group_tallies[(t, j)], strict=True):
-            total[t] += part
+    n_groups = plan.n_groups
+    # group 0 of each angle, then the others added in group order (the same bits as
+    # adding every group to zeros)
+    totals = [
+        np.stack([group_tallies[(t, 0)][k] for t in range(plan.theta_i.size)])
+        for k in range(len(group_tallies[(0, 0)]))
+    ]
+    for t in range(plan.theta_i.size):
+        for j in range(1, n_groups):
+            for total, part in zip(totals, group_tallies[(t, j)], strict=True):
+                total[t] += part
     return _assemble(plan, *totals, wall_time)
 
 
@@ -525,24 +533,29 @@ def _mean_stderr(total: np.ndarray, total_sq: np.ndarray, n: int) -> tuple[np.nd
     return mean, np.sqrt(np.maximum(var, 0.0) / n)
 
 
-def _assemble(plan: RunPlan, tab, order, scal, absorbed, nee_tab, nee_order, wall) -> Result:
-    stack, angles, cos_i, photons = plan.stack, plan.theta_i, plan.cos_i, plan.photons
-    n_theta, n_phi = plan.theta_o_bins, plan.phi_bins
+@functools.lru_cache(maxsize=32)
+def _table_grid(n_theta: int, n_phi: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Bin edges (degrees) and projected solid angles of a table (read-only, cached)."""
     theta_o_edges = np.linspace(0.0, 90.0, n_theta + 1)
     phi_edges = np.linspace(0.0, 180.0, n_phi + 1)
-    omega = omega_perp(theta_o_edges, phi_edges)[None, :, :]
+    omega = omega_perp(theta_o_edges, phi_edges)
+    for arr in (theta_o_edges, phi_edges, omega):
+        arr.setflags(write=False)
+    return theta_o_edges, phi_edges, omega
+
+
+def _assemble(plan: RunPlan, tab, order, scal, absorbed, nee_tab, nee_order, wall) -> Result:
+    stack, angles, cos_i, photons = plan.stack, plan.theta_i, plan.cos_i, plan.photons
+    theta_o_edges, phi_edges, omega = _table_grid(plan.theta_o_bins, plan.phi_bins)
     N = photons
-
-    def table(i_sum):
-        m, e = _mean_stderr(tab[..., i_sum], tab[..., i_sum + 1], N)
-        return m / omega, e / omega
-
-    brdf, brdf_se = table(0)
-    btdf, btdf_se = table(2)
-    rs, rs_se = table(4)
-    ts, ts_se = table(6)
-    brdf_order = np.moveaxis(order[:, 0], 1, 0) / N / omega[None]
-    btdf_order = np.moveaxis(order[:, 1], 1, 0) / N / omega[None]
+    # the four tables at once: sums at 0, 2, 4, 6 and squared sums at 1, 3, 5, 7
+    means, errs = _mean_stderr(tab[..., 0::2], tab[..., 1::2], N)
+    means /= omega[None, :, :, None]
+    errs /= omega[None, :, :, None]
+    brdf, btdf, rs, ts = (means[..., k] for k in range(4))
+    brdf_se, btdf_se, rs_se, ts_se = (errs[..., k] for k in range(4))
+    brdf_order = np.moveaxis(order[:, 0], 1, 0) / N / omega
+    btdf_order = np.moveaxis(order[:, 1], 1, 0) / N / omega
 
     def scalar(i):
         return _mean_stderr(scal[:, i], scal[:, i + 1], N)
@@ -552,8 +565,8 @@ def _assemble(plan: RunPlan, tab, order, scal, absorbed, nee_tab, nee_order, wal
     T_direct, T_direct_se = scalar(kernel.S_T_DIRECT)
     T_diffuse, T_diffuse_se = scalar(kernel.S_T_DIFFUSE)
     abs_mean, abs_se = _mean_stderr(absorbed[:, 0], absorbed[:, 1], N)
-    n_vec = stack.arrays()[3]
-    R_specular = np.asarray(reflectance(cos_i, n_vec[0], n_vec[1]), dtype=np.float64)
+    n_vec = plan.n
+    R_specular = np.array([fresnel_reflectance(float(c), n_vec[0], n_vec[1]) for c in cos_i])
     gain = scal[:, kernel.S_ROULETTE_GAIN] / N
     loss = scal[:, kernel.S_ROULETTE_LOSS] / N
     truncated = scal[:, kernel.S_TRUNCATED] / N
@@ -577,8 +590,8 @@ def _assemble(plan: RunPlan, tab, order, scal, absorbed, nee_tab, nee_order, wal
     return Result(
         stack=stack,
         theta_i=angles.copy(),
-        theta_o_edges=theta_o_edges,
-        phi_edges=phi_edges,
+        theta_o_edges=theta_o_edges.copy(),
+        phi_edges=phi_edges.copy(),
         brdf=brdf,
         brdf_stderr=brdf_se,
         brdf_order=brdf_order,

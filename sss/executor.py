@@ -93,10 +93,18 @@ class InProcessExecutor:
     def run(
         self, jobs: Sequence[Job], progress: Callable[[int], None] | None = None
     ) -> Iterator[tuple[Job, dict, float]]:
-        """Yield ``(job, tallies, seconds)`` for each job, in order.
+        """Yield ``(job, tallies, seconds)`` for each job, in order."""
+        for wave in self.run_waves(jobs, progress):
+            yield from wave
+
+    def run_waves(
+        self, jobs: Sequence[Job], progress: Callable[[int], None] | None = None
+    ) -> Iterator[list[tuple[Job, dict, float]]]:
+        """Yield, after each wave of ``WAVE_CHUNKS`` chunks, the jobs it finished.
 
         Jobs of the same table layout share the kernel's parallel batches (many small
-        sweep cases then keep every thread busy); jobs are handed back as they finish.
+        sweep cases then keep every thread busy); jobs are handed back as they finish,
+        as lists of ``(job, tallies, seconds)`` in job order.
         """
         from .engine import GROUP_CHUNKS, run_many
 
@@ -120,10 +128,13 @@ class InProcessExecutor:
                 progress,
             )
             seconds = (time.perf_counter() - t0) / max(1, len(local))
+            finished = []
             for i in local:
                 if last_pos[i] < w0 + len(wave):  # the job's last chunk has run
-                    yield jobs[i], outs[i], seconds
+                    finished.append((jobs[i], outs[i], seconds))
                     outs[i] = {}
+            if finished:
+                yield finished
 
     def close(self) -> None:
         """Nothing to release."""
@@ -193,6 +204,13 @@ class DaskExecutor:
             if progress is not None:
                 progress(job.photons)
             yield job, tallies, seconds
+
+    def run_waves(
+        self, jobs: Sequence[Job], progress: Callable[[int], None] | None = None
+    ) -> Iterator[list[tuple[Job, dict, float]]]:
+        """:meth:`run`, one finished job per list (jobs finish one at a time here)."""
+        for item in self.run(jobs, progress):
+            yield [item]
 
     def close(self) -> None:
         """Close the client and, if embedded, the cluster."""
