@@ -45,7 +45,7 @@ import numba
 import numpy as np
 
 from .engine import simulate
-from .kernel import floor_kernel
+from .kernel import CHUNK_SIZE, floor_kernel
 from .stack import Layer, Stack
 
 CASES = {
@@ -54,6 +54,11 @@ CASES = {
     "c": Stack([Layer(thickness=math.inf, mu_a=10.0, mu_s=90.0, g=0.0, n=1.5)]),
     "d": Stack([Layer(thickness=1.0, mu_a=0.01, mu_s=100.0, g=0.9, n=1.4)]),
 }
+
+#: Photons per timed run: 64 whole chunks, which split evenly over 1, 2, 4, ... threads
+#: (a partial last chunk, or an odd chunk count, would leave a thread idle at the end and
+#: understate the parallel speedup).
+PHOTONS = 64 * CHUNK_SIZE
 
 #: Original C MCML 1.2.2 per core on this class of machine (issue text): 1.1-1.8e7/s.
 MCML_PER_CORE = 1.2e7
@@ -145,7 +150,7 @@ def measure_case(
 
 
 def run(
-    photons: int = 200_000,
+    photons: int = PHOTONS,
     repeats: int = 5,
     out: Path | None = None,
     min_seconds: float = 1.0,
@@ -195,7 +200,9 @@ def run(
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry: print the table and save ``results/bench.json``."""
     p = argparse.ArgumentParser(prog="python -m sss.bench", description=__doc__.split("\n")[0])
-    p.add_argument("--photons", type=int, default=200_000, help="photons per timed run")
+    p.add_argument(
+        "--photons", type=int, default=PHOTONS, help=f"photons per timed run ({PHOTONS})"
+    )
     p.add_argument("--repeats", type=int, default=5, help="best of at least N runs")
     p.add_argument(
         "--min-seconds",

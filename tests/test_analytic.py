@@ -1043,3 +1043,40 @@ def test_theta_validation_names_argument():
         an.unscattered(stack, [np.nan])
     with pytest.raises(ValueError, match="phi"):
         an.single_scatter_brdf(stack, 10.0, 10.0, np.inf)
+
+
+def test_single_scatter_tables_of_many_stacks_equal_the_single_stack_tables():
+    """The batched, parallel tables of a sweep are bit-identical to the per-stack ones,
+    also when the cases need different quadrature rules (critical angles) and for a
+    semi-infinite stack (zero BTDF)."""
+    stacks = [
+        Stack([Layer(optical_depth=1.0, albedo=0.9, g=0.5, n=1.4)]),
+        Stack([Layer(optical_depth=0.3, albedo=0.6, g=-0.4, n=1.2)], n_above=1.5, n_below=1.33),
+        Stack([Layer(optical_depth=math.inf, albedo=0.95, g=0.8, n=1.3)]),
+        Stack([Layer(optical_depth=2.0, albedo=0.99, g=0.0, n=1.0)]),
+    ]
+    t_edges = np.linspace(0.0, 90.0, 10)
+    p_edges = np.linspace(0.0, 180.0, 7)
+    theta_i = [0.0, 40.0, 75.0]
+    brdf, btdf = an.single_scatter_tables(stacks, theta_i, t_edges, p_edges, n_quad=6)
+    assert brdf.shape == btdf.shape == (4, 3, 9, 6)
+    for c, stack in enumerate(stacks):
+        want_r = an.single_scatter_brdf_table(stack, theta_i, t_edges, p_edges, n_quad=6)
+        want_t = an.single_scatter_btdf_table(stack, theta_i, t_edges, p_edges, n_quad=6)
+        assert np.array_equal(brdf[c], want_r)
+        assert np.array_equal(btdf[c], want_t)
+    assert not btdf[2].any()
+
+
+def test_single_scatter_tables_invalid_arguments():
+    one = Stack([Layer(optical_depth=1.0, albedo=0.9, g=0.5, n=1.4)])
+    two = Stack([Layer(optical_depth=1.0, albedo=0.9, g=0.5, n=1.4)] * 2)
+    edges = (np.linspace(0.0, 90.0, 4), np.linspace(0.0, 180.0, 4))
+    with pytest.raises(ValueError, match="at least one"):
+        an.single_scatter_tables([], [0.0], *edges)
+    with pytest.raises(ValueError, match="same number of layers"):
+        an.single_scatter_tables([one, two], [0.0], *edges)
+    with pytest.raises(ValueError, match="theta_i"):
+        an.single_scatter_tables([one], [95.0], *edges)
+    with pytest.raises(ValueError, match="theta_o_edges"):
+        an.single_scatter_tables([one], [0.0], [0.0, 100.0], edges[1])

@@ -255,3 +255,27 @@ def test_next_event_tables_are_stored(tmp_path):
     assert got.estimator == "next-event"
     for name in ("brdf_nee", "brdf_nee_stderr", "btdf_nee", "brdf_nee_order", "brdf"):
         np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
+
+
+def test_sweep_cases_equal_standalone_runs(tmp_path):
+    """Cases batched into shared kernel waves, assembled together and given their
+    analytic tables in one parallel call are bit-identical to running each case alone."""
+    from sss import analytic, simulate
+    from sss.config import load_config
+
+    cfg = _write(tmp_path, SWEEP)
+    out = tmp_path / "sweep.h5"
+    assert main([str(cfg), "--out", str(out), "--quiet"]) == 0
+    loaded = load(out)
+    plan = load_config(cfg)
+    sim = plan.simulation
+    for case in plan.cases[::5]:
+        ref = simulate(case.stack, sim.theta_i, sim.photons, sim.seed + case.index,
+                       sim.theta_o_bins, sim.phi_bins, sim.max_order)  # fmt: skip
+        got = loaded.case(case.index)
+        for name in ("brdf", "brdf_stderr", "btdf", "brdf_order", "R_diffuse", "absorbed"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(ref, name), err_msg=name)
+        want = analytic.single_scatter_brdf_table(
+            case.stack, sim.theta_i, ref.theta_o_edges, ref.phi_edges
+        )
+        np.testing.assert_array_equal(loaded.brdf_single_analytic[case.index], want)
