@@ -8,7 +8,9 @@ Measures, in one run on this machine:
   warm (fresh interpreter, best of 3), and whether a cold first run says it compiles;
 - a sweep of 1,000 small cases (1e4 photons each, albedo x g grid of a slab) through the
   batch layer (config expansion, engine, analytic tables, HDF5 commits), against the raw
-  engine throughput on the same cases (``sss.simulate`` only, sampled cases, long runs).
+  engine throughput on the same cases (``sss.simulate`` only, sampled cases, long runs):
+  over the whole run, and per case (the difference with a 100-case sweep, both after a
+  warm-up run in the same process).
 
 Prints the figures and saves them to ``results/bench_batch.json``.
 """
@@ -99,8 +101,14 @@ def run(n_cases: int = 1000, photons: int = 10_000, out: Path | None = None) -> 
             raw_time += res.wall_time
         report["raw_engine_photons_per_s"] = raw_photons / raw_time
 
-        # a tenth of the sweep first: the difference isolates the per-case cost from the
-        # fixed cost of a run (imports, the final plot)
+        # a warm-up run first (this process's first run imports the output, plotting and
+        # analytic modules and loads their cached kernels), then a tenth of the sweep: the
+        # difference of the two timed runs isolates the per-case cost from the fixed cost
+        # of a run (the first commit, the final plot)
+        warm = tmp / "warm.toml"
+        warm.write_text(SWEEP.format(photons=photons, n_albedo=1, n_g=n_g))
+        if main([str(warm), "--out", str(tmp / "warm.h5"), "--quiet"]) != 0:
+            raise RuntimeError("the warm-up sweep failed")
         small = tmp / "small.toml"
         small.write_text(SWEEP.format(photons=photons, n_albedo=max(1, n_albedo // 10), n_g=n_g))
         n_small = len(load_config(small).cases)
