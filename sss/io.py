@@ -117,6 +117,14 @@ _RUN_BYTES = 8 << 20
 #: orders x 18 x 18 bins), several per cent of a small, fast case, while files of such
 #: tables stay small (50 MB for 1000 cases); large tables are compressed, in threads.
 _COMPRESS_BYTES = 256 << 10
+#: Largest chunk of an uncompressed variable (several cases a chunk; within HDF5's
+#: default 1 MiB chunk cache).
+_CHUNK_BYTES = 512 << 10
+#: Most buffers of one ``os.writev`` here (0: no writev; the parts are joined first).
+try:
+    _IOV_MAX = int(os.sysconf("SC_IOV_MAX")) if hasattr(os, "writev") else 0
+except (AttributeError, ValueError, OSError):
+    _IOV_MAX = 16 if hasattr(os, "writev") else 0
 #: Threads compressing the chunks of large tables.
 _DEFLATE_THREADS = max(1, min(16, os.cpu_count() or 1))
 _FR = "f_r = dL_o/(L_i cos theta_i dw_i), specular excluded, bin average"
@@ -438,12 +446,14 @@ def _merge_kind(old: str | None, new: str) -> str:
 
 
 def _chunking(n_cases: int, shape: tuple[int, ...], itemsize: int) -> tuple[tuple, bool]:
-    """Chunk along case: one case per chunk for tables of >= 16 KiB a case, and compress
-    (gzip 1) those of >= :data:`_COMPRESS_BYTES` a case."""
+    """Chunk along case: variables of >= :data:`_COMPRESS_BYTES` a case are compressed
+    (gzip 1), one case per chunk; the others are stored in chunks of several cases, up to
+    :data:`_CHUNK_BYTES` (fewer chunks to index and write: one case per chunk made writing
+    the 26 KiB order tables of small cases twice as slow)."""
     size = int(np.prod(shape, dtype=np.int64)) * itemsize
-    if size >= min(16384, _COMPRESS_BYTES):
-        return (1, *shape), size >= _COMPRESS_BYTES
-    per = max(1, min(n_cases, 65536 // max(size, 1)))
+    if size >= _COMPRESS_BYTES:
+        return (1, *shape), True
+    per = max(1, min(n_cases, _CHUNK_BYTES // max(size, 1)))
     return (per, *shape), False
 
 
@@ -1283,13 +1293,17 @@ class ResultWriter:
         for part in parts:
             crc = zlib.crc32(part, crc)
             length += part.nbytes if isinstance(part, (np.ndarray, np.generic)) else len(part)
-        data = b"".join([_journal_head(case, length, crc), *parts])
+        head = _journal_head(case, length, crc)
+        total = len(head) + length
         fd = self._jfd
         assert fd is not None
         try:
-            done = os.write(fd, data)
-            while done < len(data):  # a short write (rare: a signal, a full disk)
-                done += os.write(fd, memoryview(data)[done:])
+            # one gathering write of the parts, without joining them first
+            done = os.writev(fd, [head, *parts]) if len(parts) < _IOV_MAX else 0
+            if done < total:  # a short write (rare: a signal, a full disk), or no writev
+                data = memoryview(b"".join([head, *parts]))
+                while done < total:
+                    done += os.write(fd, data[done:])
             if self.durable:
                 os.fsync(fd)
         except BaseException:
@@ -1300,7 +1314,7 @@ class ResultWriter:
             raise
         if case >= 0:
             self._jspans[case] = (self._jend + _JHEAD.size, length)
-        self._jend += len(data)
+        self._jend += total
 
     def _close_journal(self) -> None:
         fd, self._jfd = self._jfd, None

@@ -574,7 +574,10 @@ _CHILD = textwrap.dedent(
                     print("half", flush=True)
                     time.sleep(60)
             return real_write(fd, data)
+        def writev(fd, buffers):  # the journal's gathering write, as one write
+            return write(fd, b"".join(buffers))
         sss.io.os.write = write
+        sss.io.os.writev = writev
     if mode == "replace":  # stop right before the 4th snapshot replaces the main file
         real_replace, seen = os.replace, []
         def replace(src, dst):  # only the main file counts (numba's cache uses it too)
