@@ -10,7 +10,9 @@ Measures, in one run on this machine:
   batch layer (config expansion, engine, analytic tables, HDF5 commits), against the raw
   engine throughput on the same cases (``sss.simulate`` only, sampled cases, long runs):
   over the whole run, and per case (the difference with a 100-case sweep, both after a
-  warm-up run in the same process).
+  warm-up run in the same process);
+- the per-case cost of each step after the kernel, timed alone on the sweep's cases:
+  assembling the result, the analytic tables, the journal commit and the final snapshot.
 
 Prints the figures and saves them to ``results/bench_batch.json``.
 """
@@ -131,11 +133,45 @@ def run(n_cases: int = 1000, photons: int = 10_000, out: Path | None = None) -> 
         report["sweep_over_raw"] = (
             report["sweep_photons_per_s"] / report["raw_engine_photons_per_s"]
         )
+        report["per_case_parts_s"] = _parts(plan, photons, tmp)
     report["machine_cores"] = os.cpu_count()
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report, indent=2) + "\n")
     return report
+
+
+def _parts(plan, photons: int, tmp: Path) -> dict:
+    """Per-case seconds of the steps after the kernel, each timed alone on the sweep's
+    cases: assembling the result, the analytic tables (batched, as the batch layer does),
+    the journal commit and the final snapshot (``close``)."""
+    from .analytic import single_scatter_tables
+    from .engine import assemble, plan_run, run_groups
+    from .io import ResultWriter
+
+    cases = plan.cases
+    p0 = plan_run(cases[0].stack, [0.0], photons, 1)
+    tallies = run_groups(p0)
+    res = assemble(p0, tallies, 0.0)
+    n = len(cases)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        assemble(p0, tallies, 0.0)
+    t_assemble = (time.perf_counter() - t0) / n
+    stacks = [c.stack for c in cases]
+    t0 = time.perf_counter()
+    brdf, btdf = single_scatter_tables(stacks, [0.0], res.theta_o_edges, res.phi_edges)
+    t_tables = (time.perf_counter() - t0) / n
+    writer = ResultWriter(tmp / "parts.h5", plan.resolved_toml(), n)
+    t0 = time.perf_counter()
+    for k, case in enumerate(cases):
+        writer.commit(k, res, case.params, case.channel or "", brdf[k], btdf[k])
+    t_commit = (time.perf_counter() - t0) / n
+    t0 = time.perf_counter()
+    writer.close()
+    t_close = (time.perf_counter() - t0) / n
+    return {"assemble": t_assemble, "analytic_tables": t_tables, "commit": t_commit,
+            "close": t_close}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -167,6 +203,8 @@ def main(argv: list[str] | None = None) -> int:
         f"vs {rep['per_case_raw_engine_s'] * 1e3:.2f} ms raw engine "
         f"= {rep['per_case_over_raw']:.2f} of raw"
     )
+    parts = ", ".join(f"{k} {v * 1e3:.3f}" for k, v in rep["per_case_parts_s"].items())
+    print(f"per case, the steps after the kernel (ms): {parts}")
     print(f"saved {args.out}")
     return 0
 
