@@ -4,8 +4,9 @@ Measures, in one run on this machine:
 
 - wall time of ``run_sim.py --help`` and of ``--dry-run`` on a 1,000-case sweep
   (fresh interpreters; nothing may be compiled for these);
-- the fixed cost of a warm run: ``run_sim.py`` on a one-photon scene with numba's cache
-  warm (fresh interpreter, best of 3), and whether a cold first run says it compiles;
+- a cold first run (an empty numba cache of its own): its wall time and whether it says
+  that it is compiling; then the fixed cost of a warm run: ``run_sim.py`` on a one-photon
+  scene with numba's cache warm (fresh interpreter, best of 2 after one more run);
 - a sweep of 1,000 small cases (1e4 photons each, albedo x g grid of a slab) through the
   batch layer (config expansion, engine, analytic tables, HDF5 commits), against the raw
   engine throughput on the same cases (``sss.simulate`` only, sampled cases, long runs):
@@ -54,9 +55,11 @@ mode = "grid"
 TINY = SWEEP.split("[sweep]")[0].format(photons=1)
 
 
-def _wall(cmd: list[str], cwd: Path) -> tuple[float, subprocess.CompletedProcess]:
+def _wall(
+    cmd: list[str], cwd: Path, env: dict | None = None
+) -> tuple[float, subprocess.CompletedProcess]:
     t0 = time.perf_counter()
-    p = subprocess.run(cmd, capture_output=True, text=True, cwd=cwd)
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=cwd, env=env)
     return time.perf_counter() - t0, p
 
 
@@ -84,12 +87,15 @@ def run(n_cases: int = 1000, photons: int = 10_000, out: Path | None = None) -> 
         report["dry_run_s"] = min(
             _wall([*run_sim, str(sweep), "--dry-run"], root)[0] for _ in range(3)
         )
+        # a cold first run: an empty numba cache of its own
+        env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp / "numba_cache"))
+        t, p = _wall([*run_sim, str(tiny), "--out", str(tmp / "cold.h5")], root, env)
+        report["cold_first_run_s"] = t
+        report["first_run_says_compiling"] = "compiling" in p.stderr
         fixed = []
         for k in range(3):
             t, p = _wall([*run_sim, str(tiny), "--out", str(tmp / f"tiny{k}.h5")], root)
             fixed.append(t)
-            if k == 0:
-                report["first_run_says_compiling"] = "compiling" in p.stderr
         report["warm_fixed_cost_s"] = min(fixed[1:])
 
         # raw engine throughput on a sample of the same cases, long runs
@@ -191,7 +197,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"run_sim.py --help:             {rep['help_s']:.3f} s")
     print(f"run_sim.py --dry-run ({rep['n_cases']} cases): {rep['dry_run_s']:.3f} s")
     print(f"warm fixed cost of a run:      {rep['warm_fixed_cost_s']:.3f} s")
-    print(f"cold run says it compiles:     {rep['first_run_says_compiling']}")
+    print(
+        f"cold first run (empty cache):  {rep['cold_first_run_s']:.1f} s, says it compiles: "
+        f"{rep['first_run_says_compiling']}"
+    )
     print(f"raw engine:                    {rep['raw_engine_photons_per_s']:.4g} photons/s")
     print(
         f"sweep of {rep['n_cases']} x {rep['photons_per_case']} photons: "

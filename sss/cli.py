@@ -227,11 +227,17 @@ def _dry_run(plan, out: Path) -> None:
 
 
 def _kernel_cached() -> bool:
-    """Whether numba's on-disk cache already holds the compiled kernel."""
+    """Whether numba's on-disk cache holds a compiled kernel for the current source.
+
+    Asks the kernel's own cache (so ``NUMBA_CACHE_DIR`` and a changed source are taken
+    into account); when that cannot be read, assumes it must compile.
+    """
     from . import kernel
 
-    cache = Path(kernel.__file__).parent / "__pycache__"
-    return any(cache.glob("kernel.run_block-*.nbi"))
+    try:
+        return bool(kernel.run_block._cache._cache_file._load_index())
+    except Exception:  # noqa: BLE001 (numba internals; only decides a log line)
+        return False
 
 
 def _run_models(plan, cases, writer, quiet: bool) -> None:

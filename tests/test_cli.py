@@ -279,3 +279,22 @@ def test_sweep_cases_equal_standalone_runs(tmp_path):
             case.stack, sim.theta_i, ref.theta_o_edges, ref.phi_edges
         )
         np.testing.assert_array_equal(loaded.brdf_single_analytic[case.index], want)
+
+
+def test_cold_first_run_says_it_compiles_and_a_warm_one_does_not(tmp_path):
+    """With an empty numba cache of its own (NUMBA_CACHE_DIR) the first run announces the
+    compilation; the next run, from that cache, does not."""
+    import os
+
+    cfg = _write(tmp_path, SMALL.replace("photons = 3000", "photons = 10"))
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba_cache"))
+    runs = []
+    for k in range(2):
+        p = subprocess.run(
+            [sys.executable, str(RUN_SIM), str(cfg), "--out", str(tmp_path / f"r{k}.h5")],
+            capture_output=True, text=True, timeout=900, cwd=ROOT, env=env,
+        )  # fmt: skip
+        assert p.returncode == 0, p.stderr
+        runs.append(p.stderr)
+    assert "compiling the numba kernel" in runs[0]
+    assert "compiling" not in runs[1]
