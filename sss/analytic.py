@@ -760,6 +760,33 @@ def _table_rule(
     return rule
 
 
+def _check_table_args(
+    theta_i: ArrayLike, theta_o_edges: ArrayLike, phi_edges: ArrayLike, n_quad: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int]:
+    """Checked incident angles (1-D), polar and azimuth edges and ``n_quad`` of a table."""
+    ti = np.atleast_1d(_check_theta("theta_i", theta_i))
+    if ti.ndim != 1:
+        raise ValueError("theta_i must be a scalar or a 1-D array (degrees)")
+    t_edges = _check_edges("theta_o_edges", theta_o_edges, 90.0)
+    p_edges = _check_edges("phi_edges", phi_edges, 180.0)
+    if int(n_quad) != n_quad or n_quad < 1:
+        raise ValueError(f"n_quad = {n_quad!r} outside allowed range: integer >= 1")
+    return ti, t_edges, p_edges, int(n_quad)
+
+
+def _rule_of(
+    t_edges: NDArray[np.float64],
+    p_edges: NDArray[np.float64],
+    n_quad: int,
+    breakpoints: Sequence[float] | None,
+) -> _TableRule:
+    """The cached rule of checked edges (see :func:`_check_table_args`) and breakpoints."""
+    bps = tuple(np.asarray(breakpoints if breakpoints is not None else (), np.float64).ravel())
+    return _table_rule(
+        tuple(t_edges.tolist()), tuple(p_edges.tolist()), n_quad, tuple(map(float, bps))
+    )
+
+
 def _check_table(
     theta_i: ArrayLike,
     theta_o_edges: ArrayLike,
@@ -768,18 +795,8 @@ def _check_table(
     breakpoints: Sequence[float] | None,
 ) -> tuple[NDArray[np.float64], _TableRule]:
     """Checked incident angles (1-D) and the cached rule of a table."""
-    ti = np.atleast_1d(_check_theta("theta_i", theta_i))
-    if ti.ndim != 1:
-        raise ValueError("theta_i must be a scalar or a 1-D array (degrees)")
-    t_edges = _check_edges("theta_o_edges", theta_o_edges, 90.0)
-    p_edges = _check_edges("phi_edges", phi_edges, 180.0)
-    if int(n_quad) != n_quad or n_quad < 1:
-        raise ValueError(f"n_quad = {n_quad!r} outside allowed range: integer >= 1")
-    bps = tuple(np.asarray(breakpoints if breakpoints is not None else (), np.float64).ravel())
-    rule = _table_rule(
-        tuple(t_edges.tolist()), tuple(p_edges.tolist()), int(n_quad), tuple(map(float, bps))
-    )
-    return ti, rule
+    ti, t_edges, p_edges, n_quad = _check_table_args(theta_i, theta_o_edges, phi_edges, n_quad)
+    return ti, _rule_of(t_edges, p_edges, n_quad, breakpoints)
 
 
 def bin_average(
@@ -915,51 +932,6 @@ def _table_kernel(
             out[ob, c] += w_theta[a] * row[c]
 
 
-def _single_scatter_table(
-    stack: Stack,
-    theta_i: ArrayLike,
-    theta_o_edges: ArrayLike,
-    phi_edges: ArrayLike,
-    n_quad: int,
-    reflect: bool,
-) -> NDArray[np.float64]:
-    """Bin averages of the single-scatter BRDF (``reflect``) or BTDF, via the njit kernel.
-
-    The same quadrature as :func:`bin_average` of the point function, with the
-    ``theta_o`` intervals split at the critical angles of the exit side.
-    """
-    tau, alb, g, n = stack.arrays()
-    n_view = n[0] if reflect else n[-1]
-    ti, rule = _check_table(
-        theta_i, theta_o_edges, phi_edges, n_quad, _critical_angles(n[1:-1], n_view)
-    )
-    out = np.zeros((ti.size,) + rule.norm.shape)
-    if not reflect and stack.semi_infinite:
-        return out
-    cos_i, sin_i = _outside_cos_sin(ti)
-    for row in range(ti.size):
-        _table_kernel(
-            reflect,
-            float(cos_i[row]),
-            float(sin_i[row]),
-            rule.cos_theta,
-            rule.sin_theta,
-            rule.w_theta,
-            rule.bin_theta,
-            rule.cos_phi,
-            rule.w_phi,
-            rule.bin_phi,
-            rule.w_phi_bin,
-            tau,
-            alb,
-            g,
-            n,
-            out[row],
-        )
-    out /= rule.norm
-    return out
-
-
 def single_scatter_brdf_table(
     stack: Stack,
     theta_i: ArrayLike,
@@ -992,7 +964,7 @@ def single_scatter_brdf_table(
     numpy.ndarray
         Shape ``(T, O, P)``, 1/sr.
     """
-    return _single_scatter_table(stack, theta_i, theta_o_edges, phi_edges, n_quad, True)
+    return _tables([stack], theta_i, theta_o_edges, phi_edges, n_quad, (1,))[0, 1]
 
 
 def single_scatter_btdf_table(
@@ -1025,7 +997,7 @@ def single_scatter_btdf_table(
     numpy.ndarray
         Shape ``(T, O, P)``, 1/sr.
     """
-    return _single_scatter_table(stack, theta_i, theta_o_edges, phi_edges, n_quad, False)
+    return _tables([stack], theta_i, theta_o_edges, phi_edges, n_quad, (0,))[0, 0]
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
@@ -1058,7 +1030,7 @@ def single_scatter_tables(
     """:func:`single_scatter_brdf_table` and :func:`single_scatter_btdf_table` of many
     stacks at once (the cases of a sweep), computed in parallel on numba threads.
 
-    The numbers are those of the two single-stack functions (same rules, same kernel).
+    The numbers are those of the two single-stack functions (the same code).
 
     Parameters
     ----------
@@ -1076,29 +1048,46 @@ def single_scatter_tables(
     tuple of numpy.ndarray
         ``(brdf, btdf)``, each of shape ``(C, T, O, P)``, 1/sr.
     """
+    out = _tables(stacks, theta_i, theta_o_edges, phi_edges, n_quad, (1, 0))
+    return out[:, 1], out[:, 0]
+
+
+def _tables(
+    stacks: Sequence[Stack],
+    theta_i: ArrayLike,
+    theta_o_edges: ArrayLike,
+    phi_edges: ArrayLike,
+    n_quad: int,
+    sides: tuple[int, ...],
+) -> NDArray[np.float64]:
+    """Bin averages of the single-scatter BRDF (side 1) and/or BTDF (side 0) of stacks.
+
+    The same quadrature as :func:`bin_average` of the point functions, with the
+    ``theta_o`` intervals split at the critical angles of the exit side; the stacks that
+    share a rule run in one parallel call of :func:`_tables_many`. Returns
+    ``out[C, 2, T, O, P]`` (the sides not asked for, and the BTDF of a semi-infinite
+    stack, are zeros).
+    """
     if not stacks:
         raise ValueError("stacks must hold at least one Stack")
     arrays = [s.arrays() for s in stacks]
     if len({a[0].size for a in arrays}) != 1:
         raise ValueError("stacks must all have the same number of layers")
     tau, alb, g, n = (np.stack([a[k] for a in arrays]) for k in range(4))
-    ti = np.atleast_1d(_check_theta("theta_i", theta_i))
-    if ti.ndim != 1:
-        raise ValueError("theta_i must be a scalar or a 1-D array (degrees)")
+    ti, t_edges, p_edges, n_quad = _check_table_args(theta_i, theta_o_edges, phi_edges, n_quad)
     cos_i, sin_i = _outside_cos_sin(ti)
-    t_edges = _check_edges("theta_o_edges", theta_o_edges, 90.0)
-    p_edges = _check_edges("phi_edges", phi_edges, 180.0)
     out = np.zeros((len(stacks), 2, ti.size, t_edges.size - 1, p_edges.size - 1))
     # the cases that share a quadrature rule (the same critical angles) run together
     groups: dict[tuple, list[tuple[int, int]]] = {}
     for c, stack in enumerate(stacks):
-        for side, n_view in ((1, n[c, 0]), (0, n[c, -1])):
+        for side in sides:
             if side == 0 and stack.semi_infinite:
                 continue
+            n_view = n[c, 0] if side == 1 else n[c, -1]
             bps = tuple(_critical_angles(n[c, 1:-1], n_view))
             groups.setdefault(bps, []).append((c, side))
     for bps, members in groups.items():
-        _, rule = _check_table(ti, t_edges, p_edges, n_quad, bps)
+        rule = _rule_of(t_edges, p_edges, n_quad, bps)
         tasks = np.array([(c, t, side) for c, side in members for t in range(ti.size)])
         _tables_many(
             tasks[:, 0], tasks[:, 1], tasks[:, 2], cos_i, sin_i, rule.cos_theta,
@@ -1107,7 +1096,7 @@ def single_scatter_tables(
         )  # fmt: skip
         for c, side in members:
             out[c, side] /= rule.norm
-    return out[:, 1], out[:, 0]
+    return out
 
 
 # --------------------------------------------------------------------------------------
