@@ -100,10 +100,9 @@ def fresnel_fraction(cos_i: float, eta: float) -> tuple[float, float, float]:
         under total internal reflection, and ``(1.0, 1.0, cos_t)`` in the grazing limit
         where both cosines vanish.
     """
-    sin2_t = eta * eta * (1.0 - cos_i * cos_i)
-    if sin2_t > 1.0:
+    cos_t = refracted_cos(cos_i, eta, 1.0)  # Snell with n1 / n2 = eta
+    if cos_t < 0.0:
         return 1.0, 1.0, -1.0
-    cos_t = np.sqrt(1.0 - sin2_t)
     a = eta * cos_i - cos_t
     b = eta * cos_i + cos_t
     c = cos_i - eta * cos_t
