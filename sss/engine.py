@@ -338,9 +338,8 @@ def run_many(
                 if key not in out:
                     out[key] = plans[i].empty_tally()
                 kernel.add_slots(*out[key], *slots, k0, k1)
-                for k in range(k0, k1):
-                    if done is not None and last[batch[k][0]] == b0 + k:
-                        done(batch[k][0])
+                if done is not None and b0 + k0 <= last[i] < b0 + k1:
+                    done(i)
                 k0 = k1
             if progress is not None:
                 progress(int(b_phot.sum()))
