@@ -19,8 +19,8 @@ resolution of the point, and never 0.
 
 The state is four ``uint64`` words owned by one chunk. The kernel keeps them in a tuple
 (``st``, passed and returned by value: :func:`u64`, :func:`uniform`, :func:`exponential`)
-so that they stay in registers between draws; :func:`stream_state` and the ``next_*``
-functions hold the same state in a ``uint64`` array of length 4.
+so that they stay in registers between draws; :func:`stream_state` gives the same state
+as a ``uint64`` array of length 4.
 """
 
 from __future__ import annotations
@@ -35,9 +35,6 @@ __all__ = [
     "u64",
     "uniform",
     "exponential",
-    "next_u64",
-    "next_double",
-    "next_exponential",
     "splitmix64",
 ]
 
@@ -114,22 +111,6 @@ def uniform(st):
     return (float(x >> _S12) + 0.5) * _TO_DOUBLE, st
 
 
-@njit(cache=True, error_model="numpy")
-def next_u64(state: np.ndarray) -> np.uint64:
-    """Advance the array state and return its next 64-bit output."""
-    x, st = u64((state[0], state[1], state[2], state[3]))
-    state[0], state[1], state[2], state[3] = st
-    return x
-
-
-@njit(cache=True, error_model="numpy")
-def next_double(state: np.ndarray) -> float:
-    """Advance the array state and return a double uniformly distributed in (0, 1)."""
-    u, st = uniform((state[0], state[1], state[2], state[3]))
-    state[0], state[1], state[2], state[3] = st
-    return u
-
-
 def _ziggurat_tables():
     """Marsaglia & Tsang's exponential ziggurat for 256 layers, scaled to 52 bits.
 
@@ -178,11 +159,3 @@ def exponential(st):
             return _ZIG_R - np.log(u), st
         if _ZIG_F[i] + u * (_ZIG_F[i - 1] - _ZIG_F[i]) < np.exp(-x):
             return x, st
-
-
-@njit(cache=True, error_model="numpy")
-def next_exponential(state: np.ndarray) -> float:
-    """Advance the array state and return an exponential variate of mean 1."""
-    x, st = exponential((state[0], state[1], state[2], state[3]))
-    state[0], state[1], state[2], state[3] = st
-    return x

@@ -80,18 +80,6 @@ def test_state_and_outputs_match_the_reference_recurrence(seed, stream):
     assert [int(v) for v in got] == want
 
 
-def test_array_and_tuple_apis_give_the_same_numbers():
-    want_u = _draw(5, 3, 50, 0)
-    want_e = _draw(5, 3, 50, 1)
-    state = rng.stream_state(5, 3)
-    assert [rng.next_double(state) for _ in range(50)] == list(want_u)
-    state = rng.stream_state(5, 3)
-    assert [rng.next_exponential(state) for _ in range(50)] == list(want_e)
-    state = rng.stream_state(5, 3)
-    first = _xoshiro256plus(_reference_state(5, 3))
-    assert int(rng.next_u64(state)) == first
-
-
 def test_uniforms_are_in_the_open_interval_and_uniform():
     u = _draw(11, 0, 1_000_000, 0)
     assert u.min() > 0.0 and u.max() < 1.0
