@@ -355,9 +355,9 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
     prog.close()
     writer.close()
 
-    if case0 is None:  # case 0 was done by an earlier run, or by a cheap model
-        from .io import load
+    from .io import load
 
+    if case0 is None:  # case 0 was done by an earlier run, or by a cheap model
         loaded = load(out)
         case0 = (loaded.case(0), loaded.brdf_single_analytic[0])
     first, brdf1 = case0
@@ -366,11 +366,8 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
     title = f"{plan.source.stem}" + (f" (case 0: {label})" if label else "")
     plot_brdf(first, png, analytic_single=brdf1, title=title)
     if not quiet:
-        import h5py
-
         names = ("R_diffuse", "R_diffuse_stderr", "T_diffuse", "T_diffuse_stderr", "wall_time")
-        with h5py.File(out, "r") as f:  # only the columns of the summary
-            col = {name: f[name][()] for name in names}
+        col = load(out, variables=names).variables  # only the columns of the summary
         if len(plan.cases) == 1:
             print(summary_table(first))
         else:

@@ -66,7 +66,7 @@ import time
 import uuid
 import warnings
 import zlib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -1639,16 +1639,22 @@ class Results:
         Boolean, ``(cases,)``: finished cases.
     """
 
-    def __init__(self, path: str | os.PathLike, _image: bytes | None = None) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        _image: bytes | None = None,
+        variables: Sequence[str] | None = None,
+    ) -> None:
         self.path = Path(path)
         self.variables: dict[str, np.ndarray] = {}
         self.var_attrs: dict[str, dict[str, Any]] = {}
         self._image = _image  # the file with the journal's cases added, in memory
         source: Any = self.path if _image is None else io.BytesIO(_image)
+        wanted = None if variables is None else {*variables, "case", "case_done"}
         with h5py.File(source, "r") as f:
             self.attrs = {key: _attr(f.attrs[key]) for key in f.attrs}
             for name, ds in f.items():
-                if not isinstance(ds, h5py.Dataset):
+                if not isinstance(ds, h5py.Dataset) or (wanted is not None and name not in wanted):
                     continue
                 self.variables[name] = (
                     np.array(ds.asstr()[()], dtype=object) if ds.dtype.kind == "O" else ds[()]
@@ -1789,7 +1795,9 @@ def _attr(value: Any) -> Any:
     return value
 
 
-def load(path: str | os.PathLike, journal: bool = True) -> Results:
+def load(
+    path: str | os.PathLike, journal: bool = True, variables: Sequence[str] | None = None
+) -> Results:
     """Read a results file into memory.
 
     Parameters
@@ -1801,6 +1809,9 @@ def load(path: str | os.PathLike, journal: bool = True) -> Results:
         also take the finished cases that are only in the journal, so the result is
         what a resume would write; nothing on disk is changed. If False, read the main
         file alone (the last snapshot).
+    variables : sequence of str, optional
+        Read only these variables (and ``case``, ``case_done``), e.g. a few columns of a
+        large sweep; the per-case accessors (:meth:`Results.case`, ...) need them all.
 
     Returns
     -------
@@ -1821,8 +1832,8 @@ def load(path: str | os.PathLike, journal: bool = True) -> Results:
             warnings.warn(f"ignoring the journal {jp}: {exc}", stacklevel=2)
             image = None
         if image is not None:
-            return Results(path, _image=image)
-    return Results(path)
+            return Results(path, _image=image, variables=variables)
+    return Results(path, variables=variables)
 
 
 def _recovered_image(path: Path, journal: Path) -> bytes | None:

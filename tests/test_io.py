@@ -737,3 +737,16 @@ def test14_commit_cost_report(tmp_path):
     )
     res = load(tmp_path / "perf.h5")
     assert res.done.all() and np.array_equal(res.brdf_order[-1], result.brdf_order)
+
+
+def test_load_selected_variables(tmp_path):
+    """``load(..., variables=...)`` reads those variables (and the case index and done
+    flags) with the values of a full load."""
+    path = tmp_path / "sel.h5"
+    write_all(path, 4)
+    full = load(path)
+    part = load(path, variables=("R_diffuse", "wall_time"))
+    assert set(part.variables) == {"R_diffuse", "wall_time", "case", "case_done"}
+    for name in part.variables:
+        np.testing.assert_array_equal(part.variables[name], full.variables[name])
+    assert part.cases == full.cases and np.array_equal(part.done, full.done)
