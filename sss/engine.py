@@ -48,6 +48,7 @@ GROUP_CHUNKS = 64
 
 #: Chunks per parallel kernel call (any value gives the same tallies).
 BATCH_CHUNKS = 64
+PARALLEL_CHUNKSIZE = 1
 
 #: Default cap on interactions per photon; the weight still alive there is counted
 #: in ``ledger["truncated"]``.
@@ -309,6 +310,7 @@ def run_many(
     for pos, (i, _, _) in enumerate(chunks):
         last[i] = pos
     old_threads = numba.get_num_threads()
+    old_chunksize = numba.set_parallel_chunksize(PARALLEL_CHUNKSIZE)
     try:
         if threads is not None:
             numba.set_num_threads(threads)
@@ -345,6 +347,7 @@ def run_many(
                 progress(int(b_phot.sum()))
     finally:
         numba.set_num_threads(old_threads)
+        numba.set_parallel_chunksize(old_chunksize)
 
 
 def table_relative_error(values: np.ndarray, stderr: np.ndarray, omega: np.ndarray) -> float:
@@ -433,21 +436,58 @@ def assemble(plan: RunPlan, group_tallies: dict, wall_time: float) -> Result:
     ValueError
         When a group of the plan is missing.
     """
-    missing = [key for key in plan.groups() if key not in group_tallies]
-    if missing:
-        raise ValueError(f"group tallies missing for (angle, group) {missing[:5]}")
-    n_groups = plan.n_groups
-    # group 0 of each angle, then the others added in group order (the same bits as
-    # adding every group to zeros)
+    return assemble_many([plan], [group_tallies], [wall_time])[0]
+
+
+def assemble_many(
+    plans: Sequence[RunPlan], group_tallies: Sequence[dict], wall_times: Sequence[float]
+) -> list[Result]:
+    """:func:`assemble` of several runs at once (the cases a wave of a sweep finished).
+
+    Runs with the same angles, photons and table layout are reduced together, with one
+    array operation per table for all of them; every number is that of
+    :func:`assemble` (the same operations, element by element).
+
+    Raises
+    ------
+    ValueError
+        When a group of a plan is missing.
+    """
+    out: list[Result | None] = [None] * len(plans)
+    alike: dict[tuple, list[int]] = {}
+    for k, plan in enumerate(plans):
+        key = (plan.theta_i.tobytes(), plan.photons, plan.theta_o_bins, plan.phi_bins,
+               plan.max_order, plan.tau.size, plan.nee)  # fmt: skip
+        alike.setdefault(key, []).append(k)
+    for members in alike.values():
+        stacked = _totals([plans[k] for k in members], [group_tallies[k] for k in members])
+        results = _assemble([plans[k] for k in members], *stacked,
+                            [wall_times[k] for k in members])  # fmt: skip
+        for k, res in zip(members, results, strict=True):
+            out[k] = res
+    return out  # type: ignore[return-value]
+
+
+def _totals(plans: Sequence[RunPlan], group_tallies: Sequence[dict]) -> list[np.ndarray]:
+    """The tallies of runs alike summed over their groups, as ``[run, angle, ...]``
+    arrays: group 0 of each angle, then the others added in group order (the same bits
+    as adding every group to zeros)."""
+    for plan, tallies in zip(plans, group_tallies, strict=True):
+        missing = [key for key in plan.groups() if key not in tallies]
+        if missing:
+            raise ValueError(f"group tallies missing for (angle, group) {missing[:5]}")
+    n_angles = plans[0].theta_i.size
+    firsts = [[tallies[(t, 0)] for t in range(n_angles)] for tallies in group_tallies]
     totals = [
-        np.stack([group_tallies[(t, 0)][k] for t in range(plan.theta_i.size)])
-        for k in range(len(group_tallies[(0, 0)]))
+        np.array([[parts[k] for parts in per_angle] for per_angle in firsts])
+        for k in range(len(firsts[0][0]))
     ]
-    for t in range(plan.theta_i.size):
-        for j in range(1, n_groups):
-            for total, part in zip(totals, group_tallies[(t, j)], strict=True):
-                total[t] += part
-    return _assemble(plan, *totals, wall_time)
+    for c, (plan, tallies) in enumerate(zip(plans, group_tallies, strict=True)):
+        for t in range(n_angles):
+            for j in range(1, plan.n_groups):
+                for total, part in zip(totals, tallies[(t, j)], strict=True):
+                    total[c, t] += part
+    return totals
 
 
 def simulate(
@@ -543,85 +583,94 @@ def _table_grid(n_theta: int, n_phi: int) -> tuple[np.ndarray, np.ndarray, np.nd
     return theta_o_edges, phi_edges, omega
 
 
-def _assemble(plan: RunPlan, tab, order, scal, absorbed, nee_tab, nee_order, wall) -> Result:
-    stack, angles, cos_i, photons = plan.stack, plan.theta_i, plan.cos_i, plan.photons
-    theta_o_edges, phi_edges, omega = _table_grid(plan.theta_o_bins, plan.phi_bins)
-    N = photons
+def _assemble(
+    plans: Sequence[RunPlan], tab, order, scal, absorbed, nee_tab, nee_order, walls
+) -> list[Result]:
+    """Results of runs alike (angles, photons, layout) from their stacked totals (the
+    run as first axis)."""
+    first = plans[0]
+    theta_o_edges, phi_edges, omega = _table_grid(first.theta_o_bins, first.phi_bins)
+    N = first.photons
     # the four tables at once: sums at 0, 2, 4, 6 and squared sums at 1, 3, 5, 7
     means, errs = _mean_stderr(tab[..., 0::2], tab[..., 1::2], N)
-    means /= omega[None, :, :, None]
-    errs /= omega[None, :, :, None]
+    means /= omega[..., None]
+    errs /= omega[..., None]
     brdf, btdf, rs, ts = (means[..., k] for k in range(4))
     brdf_se, btdf_se, rs_se, ts_se = (errs[..., k] for k in range(4))
-    brdf_order = np.moveaxis(order[:, 0], 1, 0) / N / omega
-    btdf_order = np.moveaxis(order[:, 1], 1, 0) / N / omega
+    brdf_order = np.moveaxis(order[:, :, 0], 2, 1) / N / omega
+    btdf_order = np.moveaxis(order[:, :, 1], 2, 1) / N / omega
 
     def scalar(i):
-        return _mean_stderr(scal[:, i], scal[:, i + 1], N)
+        return _mean_stderr(scal[..., i], scal[..., i + 1], N)
 
     R_diffuse, R_diffuse_se = scalar(kernel.S_R_DIFFUSE)
     R_direct, _ = scalar(kernel.S_R_DIRECT)
     T_direct, T_direct_se = scalar(kernel.S_T_DIRECT)
     T_diffuse, T_diffuse_se = scalar(kernel.S_T_DIFFUSE)
-    abs_mean, abs_se = _mean_stderr(absorbed[:, 0], absorbed[:, 1], N)
-    n_vec = plan.n
-    R_specular = np.array([fresnel_reflectance(float(c), n_vec[0], n_vec[1]) for c in cos_i])
-    gain = scal[:, kernel.S_ROULETTE_GAIN] / N
-    loss = scal[:, kernel.S_ROULETTE_LOSS] / N
-    truncated = scal[:, kernel.S_TRUNCATED] / N
+    abs_mean, abs_se = _mean_stderr(absorbed[:, :, 0], absorbed[:, :, 1], N)
+    R_specular = np.array(
+        [[fresnel_reflectance(float(c), p.n[0], p.n[1]) for c in p.cos_i] for p in plans]
+    )
+    gain = scal[..., kernel.S_ROULETTE_GAIN] / N
+    loss = scal[..., kernel.S_ROULETTE_LOSS] / N
+    truncated = scal[..., kernel.S_TRUNCATED] / N
     closure = 1.0 - (
         R_specular
         + R_direct
         + R_diffuse
         + T_direct
         + T_diffuse
-        + abs_mean.sum(axis=1)
+        + abs_mean.sum(axis=-1)
         + loss
         + truncated
         - gain
     )
-    ledger = {
-        "roulette_gain": gain,
-        "roulette_loss": loss,
-        "truncated": truncated,
-        "closure": closure,
-    }
-    return Result(
-        stack=stack,
-        theta_i=angles.copy(),
-        theta_o_edges=theta_o_edges.copy(),
-        phi_edges=phi_edges.copy(),
-        brdf=brdf,
-        brdf_stderr=brdf_se,
-        brdf_order=brdf_order,
-        brdf_single_direct=rs,
-        brdf_single_direct_stderr=rs_se,
-        btdf=btdf,
-        btdf_stderr=btdf_se,
-        btdf_order=btdf_order,
-        btdf_single_direct=ts,
-        btdf_single_direct_stderr=ts_se,
-        R_specular=R_specular,
-        R_direct=R_direct,
-        R_diffuse=R_diffuse,
-        R_diffuse_stderr=R_diffuse_se,
-        T_direct=T_direct,
-        T_direct_stderr=T_direct_se,
-        T_diffuse=T_diffuse,
-        T_diffuse_stderr=T_diffuse_se,
-        absorbed=abs_mean,
-        absorbed_stderr=abs_se,
-        ledger=ledger,
-        photons=photons,
-        interactions=scal[:, kernel.S_INTERACTIONS].astype(np.int64),
-        seed=plan.seed,
-        wall_time=wall,
-        rng=RNG_NAME,
-        chunk_size=kernel.CHUNK_SIZE,
-        max_interactions=plan.max_interactions,
-        estimator=plan.estimator,
-        **(_nee_fields(nee_tab, nee_order, N) if plan.nee else {}),
-    )
+    interactions = scal[..., kernel.S_INTERACTIONS].astype(np.int64)
+    nee = _nee_fields(nee_tab, nee_order, N) if first.nee else {}
+    return [
+        Result(
+            stack=plan.stack,
+            theta_i=plan.theta_i.copy(),
+            theta_o_edges=theta_o_edges.copy(),
+            phi_edges=phi_edges.copy(),
+            brdf=brdf[c],
+            brdf_stderr=brdf_se[c],
+            brdf_order=brdf_order[c],
+            brdf_single_direct=rs[c],
+            brdf_single_direct_stderr=rs_se[c],
+            btdf=btdf[c],
+            btdf_stderr=btdf_se[c],
+            btdf_order=btdf_order[c],
+            btdf_single_direct=ts[c],
+            btdf_single_direct_stderr=ts_se[c],
+            R_specular=R_specular[c],
+            R_direct=R_direct[c],
+            R_diffuse=R_diffuse[c],
+            R_diffuse_stderr=R_diffuse_se[c],
+            T_direct=T_direct[c],
+            T_direct_stderr=T_direct_se[c],
+            T_diffuse=T_diffuse[c],
+            T_diffuse_stderr=T_diffuse_se[c],
+            absorbed=abs_mean[c],
+            absorbed_stderr=abs_se[c],
+            ledger={
+                "roulette_gain": gain[c],
+                "roulette_loss": loss[c],
+                "truncated": truncated[c],
+                "closure": closure[c],
+            },
+            photons=N,
+            interactions=interactions[c],
+            seed=plan.seed,
+            wall_time=wall,
+            rng=RNG_NAME,
+            chunk_size=kernel.CHUNK_SIZE,
+            max_interactions=plan.max_interactions,
+            estimator=plan.estimator,
+            **{name: value[c] for name, value in nee.items()},
+        )
+        for c, (plan, wall) in enumerate(zip(plans, walls, strict=True))
+    ]
 
 
 def _nee_fields(nee_tab, nee_order, N) -> dict:
@@ -631,9 +680,9 @@ def _nee_fields(nee_tab, nee_order, N) -> dict:
         ("brdf_nee", 0), ("btdf_nee", 2), ("brdf_nee_single_direct", 4),
         ("btdf_nee_single_direct", 6),
     ):  # fmt: skip
-        mean, se = _mean_stderr(nee_tab[:, i], nee_tab[:, i + 1], N)
+        mean, se = _mean_stderr(nee_tab[:, :, i], nee_tab[:, :, i + 1], N)
         out[name] = mean
         out[name + "_stderr"] = se
-    out["brdf_nee_order"] = np.moveaxis(nee_order[:, 0], 1, 0) / N
-    out["btdf_nee_order"] = np.moveaxis(nee_order[:, 1], 1, 0) / N
+    out["brdf_nee_order"] = np.moveaxis(nee_order[:, :, 0], 2, 1) / N
+    out["btdf_nee_order"] = np.moveaxis(nee_order[:, :, 1], 2, 1) / N
     return out
