@@ -488,122 +488,186 @@ def _boundary_terms(
     return out
 
 
-def _case_record(
-    result: Result,
-    params: Mapping[str, Any] | None,
-    channel: str | None,
-    single_analytic_brdf: np.ndarray | None,
-    single_analytic_btdf: np.ndarray | None,
-) -> tuple[dict[str, np.ndarray], dict[str, Any], dict[str, np.ndarray]]:
-    """Flatten a :class:`Result` into ``(values, params, grid)`` for one case."""
-    theta_i = np.asarray(result.theta_i, dtype=np.float64)
-    theta_o_edges = np.asarray(result.theta_o_edges, dtype=np.float64)
-    phi_edges = np.asarray(result.phi_edges, dtype=np.float64)
-    grid = {"theta_i": theta_i, "theta_o_edges": theta_o_edges, "phi_edges": phi_edges}
-    t, o, p = theta_i.size, theta_o_edges.size - 1, phi_edges.size - 1
-    k = int(np.shape(result.brdf_order)[0])
-    stack = result.stack
-    n_layers = len(stack)
-    expect = {"theta_i": t, "theta_o": o, "phi": p, "order": k, "layer": n_layers}
-    values: dict[str, Any] = {}
+@dataclass
+class _Batch:
+    """Finished cases as columns: one array per variable with the case as first axis.
 
-    def put(name: str, value: Any, dims: tuple[str, ...], dtype: Any = np.float64) -> None:
-        arr = np.asarray(value, dtype=dtype)
+    ``cases`` are the case indices (in the order of the rows), ``strs`` and ``objs`` the
+    per-case strings and object arrays (``[shape, items]``), ``params`` the swept
+    parameters of each case, and ``grid`` the angles and bin edges all of them share.
+    """
+
+    cases: list[int]
+    cols: dict[str, np.ndarray]
+    strs: dict[str, list[str]]
+    objs: dict[str, list[list]]
+    params: list[dict[str, Any]]
+    grid: dict[str, np.ndarray]
+
+    @functools.cached_property
+    def row_bytes(self) -> int:
+        """Bytes of the arrays of one case."""
+        return sum(a[:1].nbytes for a in self.cols.values())
+
+    @functools.cached_property
+    def layout(self) -> tuple:
+        """What rows of several batches must share to be written as one slice."""
+        return (
+            tuple((name, a.dtype.str, a.shape[1:]) for name, a in self.cols.items()),
+            tuple(self.strs),
+            tuple(self.objs),
+        )
+
+
+def _layout_of(result: Result) -> tuple:
+    """The variables a case stores beyond the fixed ones (ledger terms, next-event)."""
+    return tuple(result.ledger), getattr(result, "brdf_nee", None) is not None
+
+
+def _batch_record(
+    indices: Sequence[int],
+    results: Sequence[Result],
+    params: Sequence[Mapping[str, Any] | None],
+    channels: Sequence[str | None],
+    single_brdf: Sequence[np.ndarray | None],
+    single_btdf: Sequence[np.ndarray | None],
+) -> _Batch:
+    """Flatten :class:`Result` objects of one layout (:func:`_layout_of`) into columns."""
+    first = results[0]
+    grid = {
+        "theta_i": np.asarray(first.theta_i, dtype=np.float64),
+        "theta_o_edges": np.asarray(first.theta_o_edges, dtype=np.float64),
+        "phi_edges": np.asarray(first.phi_edges, dtype=np.float64),
+    }
+    refs = {key: ref.tobytes() for key, ref in grid.items()}
+    for idx, res in zip(indices[1:], results[1:], strict=True):
+        for key, ref in refs.items():
+            val = np.asarray(getattr(res, key), dtype=np.float64)
+            if val.shape != grid[key].shape or val.tobytes() != ref:
+                raise ValueError(
+                    f"case {idx}: {key} differs from the other cases of the file "
+                    "(a results file shares theta_i, theta_o and phi bins)"
+                )
+    t, o, p = grid["theta_i"].size, grid["theta_o_edges"].size - 1, grid["phi_edges"].size - 1
+    k = int(np.shape(first.brdf_order)[0])
+    n_layers = len(first.stack)
+    expect = {"theta_i": t, "theta_o": o, "phi": p, "order": k, "layer": n_layers}
+    c = len(results)
+    cols: dict[str, np.ndarray] = {}
+
+    def put(name: str, values: list, dims: tuple[str, ...], dtype: Any = np.float64) -> None:
         shape = tuple(expect[d] for d in dims)
-        if arr.shape != shape:
-            raise ValueError(
-                f"{name}: shape {arr.shape} does not match {dict(zip(dims, shape, strict=True))}"
-            )
-        values[name] = arr
+        try:
+            arr = np.asarray(values, dtype=dtype)
+        except ValueError:  # cases of different shapes
+            arr = None
+        if arr is None or arr.shape != (c, *shape):
+            for idx, val in zip(indices, values, strict=True):
+                if np.shape(val) != shape:
+                    raise ValueError(
+                        f"case {idx}: {name}: shape {np.shape(val)} does not match "
+                        f"{dict(zip(dims, shape, strict=True))}"
+                    )
+            raise ValueError(f"{name}: values of shape {shape} expected")
+        cols[name] = arr
+
+    def field(name: str) -> list:
+        return [getattr(r, name) for r in results]
 
     for name in TABLE_FIELDS:
-        put(name, getattr(result, name), _TABLE)
-    put("brdf_order", result.brdf_order, _ORDER)
-    put("btdf_order", result.btdf_order, _ORDER)
+        put(name, field(name), _TABLE)
+    put("brdf_order", field("brdf_order"), _ORDER)
+    put("btdf_order", field("btdf_order"), _ORDER)
     nan_table = np.full((t, o, p), np.nan)
-    put(
-        "brdf_single_analytic",
-        nan_table if single_analytic_brdf is None else single_analytic_brdf,
-        _TABLE,
-    )
-    put(
-        "btdf_single_analytic",
-        nan_table if single_analytic_btdf is None else single_analytic_btdf,
-        _TABLE,
-    )
+    put("brdf_single_analytic", [nan_table if a is None else a for a in single_brdf], _TABLE)
+    put("btdf_single_analytic", [nan_table if a is None else a for a in single_btdf], _TABLE)
     for name in TOTAL_FIELDS:
-        put(name, getattr(result, name), ("theta_i",))
-    put("absorbed", result.absorbed, ("theta_i", "layer"))
-    put("absorbed_stderr", result.absorbed_stderr, ("theta_i", "layer"))
-    if getattr(result, "brdf_nee", None) is not None:
+        put(name, field(name), ("theta_i",))
+    put("absorbed", field("absorbed"), ("theta_i", "layer"))
+    put("absorbed_stderr", field("absorbed_stderr"), ("theta_i", "layer"))
+    if getattr(first, "brdf_nee", None) is not None:
         for name in _NEE_TABLES:
-            put(name, getattr(result, name), _TABLE)
+            put(name, field(name), _TABLE)
         for name in _NEE_ORDERS:
-            put(name, getattr(result, name), _ORDER)
-    put("interactions", result.interactions, ("theta_i",), np.int64)
-    for key, val in result.ledger.items():
+            put(name, field(name), _ORDER)
+    put("interactions", field("interactions"), ("theta_i",), np.int64)
+    for key in first.ledger:
         if not re.fullmatch(r"[A-Za-z0-9_]+", str(key)):
             raise ValueError(f"ledger key {key!r}: use letters, digits and _ only")
-        put(f"ledger_{key}", val, ("theta_i",))
-    values["wall_time"] = np.float64(result.wall_time)
-    values["photons"] = np.int64(result.photons)
-    if not 0 <= int(result.seed) < 2**64:
-        raise ValueError(f"seed = {result.seed} outside the storable range [0, 2**64)")
-    values["seed"] = np.uint64(int(result.seed))
-    values["chunk_size"] = np.int64(result.chunk_size)
-    values["max_interactions"] = np.int64(result.max_interactions)
-    values["rng"] = str(result.rng)
-    values["method"] = str(result.method)
-    values["info"] = json.dumps(_plain(result.info), default=repr)
-    values["channel"] = "" if channel is None else str(channel)
-    plain_params = {str(key): _plain(val) for key, val in (params or {}).items()}
-    values["params_json"] = json.dumps(plain_params)
+        put(f"ledger_{key}", [r.ledger[key] for r in results], ("theta_i",))
+    cols["wall_time"] = np.array([float(r.wall_time) for r in results], dtype=np.float64)
+    cols["photons"] = np.array([int(r.photons) for r in results], dtype=np.int64)
+    seeds = [int(r.seed) for r in results]
+    for idx, seed in zip(indices, seeds, strict=True):
+        if not 0 <= seed < 2**64:
+            raise ValueError(f"case {idx}: seed = {seed} outside the storable range [0, 2**64)")
+    cols["seed"] = np.array(seeds, dtype=np.uint64)
+    cols["chunk_size"] = np.array([int(r.chunk_size) for r in results], dtype=np.int64)
+    cols["max_interactions"] = np.array([int(r.max_interactions) for r in results], dtype=np.int64)
+    plain_params = [{str(key): _plain(v) for key, v in (pm or {}).items()} for pm in params]
+    strs = {
+        "rng": [str(r.rng) for r in results],
+        "method": [str(r.method) for r in results],
+        "info": [json.dumps(_plain(r.info), default=repr) for r in results],
+        "channel": ["" if ch is None else str(ch) for ch in channels],
+        "params_json": [json.dumps(pm) for pm in plain_params],
+    }
     # layers: NaN for the parameterization that was not given
-    lays = stack.layers
     nan = math.nan
+    layers = [r.stack.layers for r in results]
+    objs = {"layer_name": [[[n_layers], [lay.name for lay in lays]] for lays in layers]}
 
-    def opt(v: float | None) -> float:
-        return nan if v is None else float(v)
+    def per_layer(name: str) -> list:
+        return [[nan if getattr(lay, name) is None else float(getattr(lay, name)) for lay in lays]
+                for lays in layers]  # fmt: skip
 
-    values["layer_name"] = np.array([lay.name for lay in lays], dtype=object)
-    values["thickness"] = np.array([opt(lay.thickness) for lay in lays])
-    values["mu_a"] = np.array([opt(lay.mu_a) for lay in lays])
-    values["mu_s"] = np.array([opt(lay.mu_s) for lay in lays])
-    values["optical_depth"] = np.array([lay.optical_depth for lay in lays])
-    values["albedo"] = np.array([lay.albedo for lay in lays])
-    values["g"] = np.array([lay.g for lay in lays])
-    values["n"] = np.array([lay.n for lay in lays])
-    values["n_above"] = np.float64(stack.n_above)
-    values["n_below"] = np.float64(stack.n_below)
+    for name in ("thickness", "mu_a", "mu_s", "optical_depth", "albedo", "g", "n"):
+        put(name, per_layer(name), ("layer",))
+    cols["n_above"] = np.array([float(r.stack.n_above) for r in results])
+    cols["n_below"] = np.array([float(r.stack.n_below) for r in results])
     # Fresnel boundary terms (sss.fresnel), external angles going in from n_above; the same
     # for every case of a sweep over anything but the indices, hence cached
-    media = (float(stack.n_above), *(float(lay.n) for lay in lays), float(stack.n_below))
-    r_i, t_i, r_o, t_o, crit = _boundary_terms(media, theta_i.tobytes(), theta_o_edges.tobytes())
-    values["fresnel_R_top_theta_i"] = r_i
-    values["fresnel_T_top_theta_i"] = t_i
-    values["fresnel_R_top_theta_o"] = r_o
-    values["fresnel_T_top_theta_o"] = t_o
-    values["critical_angle"] = crit
-    return values, plain_params, grid
+    ti, te = grid["theta_i"].tobytes(), grid["theta_o_edges"].tobytes()
+    terms = [
+        _boundary_terms(
+            (
+                float(r.stack.n_above),
+                *(float(lay.n) for lay in r.stack.layers),
+                float(r.stack.n_below),
+            ),
+            ti,
+            te,
+        )  # fmt: skip
+        for r in results
+    ]
+    for j, name in enumerate(
+        ("fresnel_R_top_theta_i", "fresnel_T_top_theta_i", "fresnel_R_top_theta_o",
+         "fresnel_T_top_theta_o", "critical_angle")
+    ):  # fmt: skip
+        cols[name] = np.array([term[j] for term in terms])
+    return _Batch([int(i) for i in indices], cols, strs, objs, plain_params, grid)
 
 
 # ---------------------------------------------------------------------------------------
 # the journal: one append-only file of self-delimiting, checksummed records
 #
 # record  = head (32 bytes) + payload
-# head    = magic b"SSSJ", u32 journal version, i64 case (-1: the journal header),
-#           u64 payload length, u32 crc32(payload), u32 crc32(the 28 bytes before it)
+# head    = magic b"SSSJ", u32 journal version, i64 case (-1: the journal header; else the
+#           first case of the record), u64 payload length, u32 crc32(payload),
+#           u32 crc32(the 28 bytes before it)
 # The first record (case -1) holds JSON metadata: config_sha256, config_toml, run_id,
-# created, format_version, n_cases, length_unit. A case payload is
-#   u32 m, m bytes of JSON {"params", "str", "obj"} (the case's strings and parameters),
-#   u32 s, s bytes of JSON {"arr": [[name, dtype, shape, offset, scalar], ...], "size"}
-#   (the schema: the same for every case of a file, so encoded once and reused),
+# created, format_version, n_cases, length_unit. A record of finished cases (one or
+# several, committed together) is
+#   u32 m, m bytes of JSON {"cases", "params", "str", "obj"} (the case indices and, per
+#   case, its parameters, strings and object arrays),
+#   u32 s, s bytes of JSON {"arr": [[name, dtype, shape, offset], ...], "size"} (the
+#   arrays: a column of all the record's cases per variable, then the shared grid),
 #   zero padding to a multiple of 8, then the ``size`` bytes of the arrays.
 # A record cut short by a kill fails its length or checksum test; it and anything after
 # it are ignored (and truncated at the next commit).
 
 _JMAGIC = b"SSSJ"
-_JVERSION = 1
+_JVERSION = 2
 _JHEAD = struct.Struct("<4sIqQII")
 _JHEAD_CRC = struct.Struct("<4sIqQI")  # the part covered by the head checksum
 _JHEADER_CASE = -1
@@ -617,41 +681,32 @@ def _journal_head(case: int, payload_len: int, payload_crc: int) -> bytes:
 
 @dataclass(frozen=True)
 class _Schema:
-    """Where each array of a case lies in the array block of its payload."""
+    """Where each array of a record lies in its array block."""
 
     encoded: bytes  # u32 length + JSON, as stored in the payload
-    fields: tuple[tuple[str, str, tuple[int, ...], int, bool], ...]
+    fields: tuple[tuple[str, str, tuple[int, ...], int], ...]
     size: int  # bytes of the array block
-    dtype: np.dtype  # structured dtype of one array block (field per array)
 
 
 def _make_schema(fields: tuple) -> _Schema:
     size = 0
     if fields:
-        _, dt, shape, off, _s = fields[-1]
+        _, dt, shape, off = fields[-1]
         size = off + np.dtype(dt).itemsize * math.prod(shape)
         size += -size % 8
     js = json.dumps({"arr": [list(f) for f in fields], "size": size}, separators=(",", ":"))
     raw = js.encode("utf-8")
-    dtype = np.dtype(
-        {
-            "names": [f[0] for f in fields],
-            "formats": [(f[1], f[2]) if f[2] else f[1] for f in fields],
-            "offsets": [f[3] for f in fields],
-            "itemsize": max(size, 1),
-        }
-    )
-    return _Schema(_U32.pack(len(raw)) + raw, fields, size, dtype)
+    return _Schema(_U32.pack(len(raw)) + raw, fields, size)
 
 
 @functools.lru_cache(maxsize=64)
 def _schema_of(key: tuple) -> _Schema:
-    """The schema of arrays ``key = ((name, dtype, shape, scalar), ...)``, in order."""
+    """The schema of arrays ``key = ((name, dtype, shape), ...)``, in order."""
     fields = []
     offset = 0
-    for name, dt, shape, scalar in key:
+    for name, dt, shape in key:
         dt = np.dtype(dt)
-        fields.append((name, dt.str, tuple(shape), offset, bool(scalar)))
+        fields.append((name, dt.str, tuple(shape), offset))
         offset += dt.itemsize * math.prod(shape)
         offset += -offset % 8
     return _make_schema(tuple(fields))
@@ -661,8 +716,7 @@ def _schema_of(key: tuple) -> _Schema:
 def _schema_from_json(raw: bytes) -> _Schema:
     d = json.loads(raw.decode("utf-8"))
     fields = tuple(
-        (str(n), str(dt), tuple(int(x) for x in sh), int(off), bool(sc))
-        for n, dt, sh, off, sc in d["arr"]
+        (str(n), str(dt), tuple(int(x) for x in sh), int(off)) for n, dt, sh, off in d["arr"]
     )
     schema = _make_schema(fields)
     if schema.size != int(d["size"]):
@@ -670,42 +724,30 @@ def _schema_from_json(raw: bytes) -> _Schema:
     return schema
 
 
-def _encode_case(record: tuple) -> list:
-    """The payload of a case record as a list of bytes-like parts (arrays not copied)."""
-    values, params, grid = record
-    strings: dict[str, str] = {}
-    objects: dict[str, list] = {}
-    arrays: list = []
+def _encode_batch(batch: _Batch) -> list:
+    """The payload of a record as a list of bytes-like parts (arrays not copied)."""
+    arrays: list[np.ndarray] = []
     key: list = []
-    for name, val in values.items():
-        kind = type(val)
-        if kind is str:
-            strings[name] = val
-            continue
-        scalar = isinstance(val, np.generic)
-        if not scalar:
-            if kind is not np.ndarray:
-                val = np.asarray(val)
-            if val.dtype.kind == "O":
-                objects[name] = [list(val.shape), [str(x) for x in val.ravel()]]
-                continue
-            if not val.flags.c_contiguous:
-                val = np.ascontiguousarray(val)
-        arrays.append(val)
-        key.append((name, val.dtype, val.shape, scalar))
-    for name, val in grid.items():
+    for name, val in batch.cols.items():
         val = np.ascontiguousarray(val)
         arrays.append(val)
-        key.append((f"grid/{name}", val.dtype, val.shape, False))
+        key.append((name, val.dtype.str, val.shape))
+    for name, val in batch.grid.items():
+        val = np.ascontiguousarray(val)
+        arrays.append(val)
+        key.append((f"grid/{name}", val.dtype.str, val.shape))
     schema = _schema_of(tuple(key))
-    meta = json.dumps({"params": params, "str": strings, "obj": objects}, separators=(",", ":"))
+    meta = json.dumps(
+        {"cases": batch.cases, "params": batch.params, "str": batch.strs, "obj": batch.objs},
+        separators=(",", ":"),
+    )
     raw = meta.encode("utf-8")
     head = b"".join([_U32.pack(len(raw)), raw, schema.encoded])
     parts: list = [head]
     if len(head) % 8:
         parts.append(bytes(-len(head) % 8))
     pos = 0
-    for (_name, _dtype, _shape, off, _scalar), val in zip(schema.fields, arrays, strict=True):
+    for (_name, _dtype, _shape, off), val in zip(schema.fields, arrays, strict=True):
         if off != pos:
             parts.append(bytes(off - pos))
         parts.append(val)
@@ -715,44 +757,37 @@ def _encode_case(record: tuple) -> list:
     return parts
 
 
-@dataclass
-class _Case:
-    """A decoded case payload: the small JSON part and the array block (not copied)."""
-
-    meta: dict[str, Any]
-    schema: _Schema
-    block: memoryview
-
-    def record(self) -> tuple:
-        """``(values, params, grid)`` as built by :func:`_case_record` (arrays read-only)."""
-        values: dict[str, Any] = {}
-        grid: dict[str, np.ndarray] = {}
-        for name, dt, shape, off, scalar in self.schema.fields:
-            arr = np.frombuffer(self.block, dtype=dt, count=math.prod(shape), offset=off)
-            arr = arr.reshape(shape)
-            if name.startswith("grid/"):
-                grid[name[5:]] = arr
-            else:
-                values[name] = arr[()] if scalar else arr
-        for name, (shape, items) in self.meta["obj"].items():
-            values[name] = np.array(items, dtype=object).reshape(shape)
-        values.update(self.meta["str"])
-        return values, self.meta["params"], grid
-
-
-def _decode_case(payload: bytes | memoryview) -> _Case:
-    """Split a case payload (inverse of :func:`_encode_case`)."""
+def _record_meta(payload: bytes | memoryview) -> tuple[dict[str, Any], int]:
+    """The JSON part of a record and where its schema starts."""
     view = memoryview(payload)
     (m,) = _U32.unpack_from(view, 0)
-    meta = json.loads(bytes(view[4 : 4 + m]).decode("utf-8"))
-    (s,) = _U32.unpack_from(view, 4 + m)
-    schema = _schema_from_json(bytes(view[8 + m : 8 + m + s]))
-    base = 8 + m + s
+    return json.loads(bytes(view[4 : 4 + m]).decode("utf-8")), 4 + m
+
+
+def _decode_batch(payload: bytes | memoryview) -> _Batch:
+    """Split a record payload (inverse of :func:`_encode_batch`; arrays are read-only
+    views of ``payload``)."""
+    view = memoryview(payload)
+    meta, at = _record_meta(view)
+    (s,) = _U32.unpack_from(view, at)
+    schema = _schema_from_json(bytes(view[at + 4 : at + 4 + s]))
+    base = at + 4 + s
     base += -base % 8
     block = view[base : base + schema.size]
     if len(block) != schema.size:
         raise ValueError("journal record: array block truncated")
-    return _Case(meta, schema, block)
+    cols: dict[str, np.ndarray] = {}
+    grid: dict[str, np.ndarray] = {}
+    cases = [int(i) for i in meta["cases"]]
+    for name, dt, shape, off in schema.fields:
+        arr = np.frombuffer(block, dtype=dt, count=math.prod(shape), offset=off).reshape(shape)
+        if name.startswith("grid/"):
+            grid[name[5:]] = arr
+        else:
+            if arr.shape[:1] != (len(cases),):
+                raise ValueError(f"journal record: {name} does not hold a row per case")
+            cols[name] = arr
+    return _Batch(cases, cols, meta["str"], meta["obj"], meta["params"], grid)
 
 
 def _pread(fd: int, n: int, offset: int) -> bytes:
@@ -782,7 +817,8 @@ def _pread(fd: int, n: int, offset: int) -> bytes:
 
 
 def _scan_journal(path: Path) -> tuple[dict[str, Any] | None, dict[int, tuple[int, int]], int, int]:
-    """Read a journal: ``(header meta or None, {case: (offset, length)}, valid end, size)``.
+    """Read a journal: ``(header meta or None, {case: (offset, length) of its record},
+    valid end, size)``.
 
     Reading stops at the first record that is incomplete or fails a checksum; ``valid
     end`` is the byte offset after the last good record (0 when even the header is bad).
@@ -817,7 +853,13 @@ def _scan_journal(path: Path) -> tuple[dict[str, Any] | None, dict[int, tuple[in
                     meta = None
                     break
             elif case >= 0:
-                records[int(case)] = (pos + _JHEAD.size, length)
+                try:
+                    cases = [int(i) for i in _record_meta(payload)[0]["cases"]]
+                except (ValueError, KeyError, TypeError, struct.error):
+                    break
+                span = (pos + _JHEAD.size, length)
+                for i in cases:
+                    records[i] = span
             pos += _JHEAD.size + length
             end = pos
     finally:
@@ -825,32 +867,31 @@ def _scan_journal(path: Path) -> tuple[dict[str, Any] | None, dict[int, tuple[in
     return meta, records, end, size
 
 
-def _read_payloads(path: Path, spans: Mapping[int, tuple[int, int]], indices: list[int]):
-    """Yield the payload of each of ``indices`` in turn, read from the journal.
+def _read_records(path: Path, spans: Sequence[tuple[int, int]]):
+    """Yield the payload of each record ``(offset, length)`` of ``spans`` in turn.
 
-    Records that lie back to back in the file (cases committed in order) are read with
-    one call per ~:data:`_RUN_BYTES`; the payloads are views into that buffer.
+    Records that lie back to back in the file are read with one call per
+    ~:data:`_RUN_BYTES`; the payloads are views into that buffer.
     """
-    if not indices:
+    if not spans:
         return
     fd = os.open(path, os.O_RDONLY | getattr(os, "O_BINARY", 0))
     try:
         k = 0
-        while k < len(indices):
-            start, length = spans[indices[k]]
+        while k < len(spans):
+            start, length = spans[k]
             end = start + length
             group = k + 1
-            while group < len(indices) and end - start < _RUN_BYTES:
-                offset, length = spans[indices[group]]
+            while group < len(spans) and end - start < _RUN_BYTES:
+                offset, length = spans[group]
                 if offset != end + _JHEAD.size:
                     break
                 end = offset + length
                 group += 1
             data = memoryview(_pread(fd, end - start, start))
             if len(data) != end - start:
-                raise OSError(f"{path}: the record of case {indices[k]} is truncated")
-            for i in indices[k:group]:
-                offset, length = spans[i]
+                raise OSError(f"{path}: the journal record at byte {start} is truncated")
+            for offset, length in spans[k:group]:
                 yield data[offset - start : offset - start + length]
             k = group
     finally:
@@ -1098,6 +1139,7 @@ class ResultWriter:
         self.path = Path(path)
         self.journal_path = self.path.with_name(self.path.name + ".journal")
         self.tmp_path = self.path.with_name(self.path.name + ".tmp")
+        self.stage_path = self.path.with_name(self.path.name + ".stage")
         self.config_toml = str(config_toml)
         self.n_cases = int(n_cases)
         self.length_unit = str(length_unit)
@@ -1122,6 +1164,13 @@ class ResultWriter:
         self._by_path: dict[str, str] | None = None  # swept-parameter variables of the main
         self._next_rebuild = -math.inf
         self._closed = False
+        # the staging file: the next main file, open, with every finished case (the
+        # commits write their cases into it from memory; snapshots copy it, and close
+        # renames it), or None (then snapshots are built from the journal)
+        self._stage: h5py.File | None = None
+        self._stage_handles: dict[str, h5py.Dataset] = {}
+        self._stage_by_path: dict[str, str] = {}
+        self._stage_failed = False  # once it failed, the journal serves to the end
         if not self._read_only:
             self._cleanup_strays()
         if not overwrite:
@@ -1130,8 +1179,9 @@ class ResultWriter:
     # -- setup ----------------------------------------------------------------------
 
     def _cleanup_strays(self) -> None:
-        if self.tmp_path.exists():  # a rebuild killed before its os.replace
-            self.tmp_path.unlink()
+        for stray in (self.tmp_path, self.stage_path):  # left by a kill before a replace
+            if stray.exists():
+                stray.unlink()
 
     def _conflict(self, what: str, detail: str) -> ResultFileConflict:
         return ResultFileConflict(
@@ -1211,44 +1261,47 @@ class ResultWriter:
         self._jend = end
         self._jspans = {i: span for i, span in spans.items() if 0 <= i < self.n_cases}
         new = sorted(i for i in self._jspans if i not in self._in_main)
-        for index, payload in zip(new, _read_payloads(jp, self._jspans, new), strict=True):
-            record = _decode_case(payload).record()
-            self._check_shape(index, record)
-            self._learn(record)
-            self._pending.add(index)
+        spans = list(dict.fromkeys(self._jspans[i] for i in new))
+        for payload in _read_records(jp, spans):
+            batch = _decode_batch(payload)
+            self._check_shape(batch)
+            self._learn(batch)
+        self._pending.update(new)
 
-    def _check_shape(self, index: int, record: tuple) -> None:
-        values, params, grid = record
-        k = values["brdf_order"].shape[0]
-        n_layers = values["n"].shape[0]
-        if self._grid is None:
-            return
-        for key in ("theta_i", "theta_o_edges", "phi_edges"):
-            if not np.array_equal(grid[key], self._grid[key]):
+    def _check_shape(self, batch: _Batch) -> None:
+        """Refuse cases whose angles, bins, orders, layers or parameter kinds do not fit
+        the file (or, before the first commit, the other cases of ``batch``)."""
+        k = batch.cols["brdf_order"].shape[1]
+        n_layers = batch.cols["n"].shape[1]
+        index = batch.cases[0]
+        if self._grid is not None:
+            for key in ("theta_i", "theta_o_edges", "phi_edges"):
+                if not np.array_equal(batch.grid[key], self._grid[key]):
+                    raise ValueError(
+                        f"case {index}: {key} differs from the other cases of the file "
+                        "(a results file shares theta_i, theta_o and phi bins)"
+                    )
+            if k != self._k or n_layers != self._n_layers:
                 raise ValueError(
-                    f"case {index}: {key} differs from the other cases of the file "
-                    "(a results file shares theta_i, theta_o and phi bins)"
+                    f"case {index}: max_order {k} and {n_layers} layers differ from the "
+                    f"file's {self._k} and {self._n_layers}"
                 )
-        if k != self._k or n_layers != self._n_layers:
-            raise ValueError(
-                f"case {index}: max_order {k} and {n_layers} layers differ from the file's "
-                f"{self._k} and {self._n_layers}"
-            )
         kinds = dict(self._kinds)
-        for path, val in params.items():
-            try:
-                kinds[path] = _merge_kind(kinds.get(path), _param_kind(val))
-            except ValueError as exc:
-                raise ValueError(f"case {index}: swept parameter {path!r}: {exc}") from None
+        for index, params in zip(batch.cases, batch.params, strict=True):
+            for path, val in params.items():
+                try:
+                    kinds[path] = _merge_kind(kinds.get(path), _param_kind(val))
+                except ValueError as exc:
+                    raise ValueError(f"case {index}: swept parameter {path!r}: {exc}") from None
 
-    def _learn(self, record: tuple) -> None:
-        values, params, grid = record
+    def _learn(self, batch: _Batch) -> None:
         if self._grid is None:
-            self._grid = {key: np.array(val) for key, val in grid.items()}
-            self._k = values["brdf_order"].shape[0]
-            self._n_layers = values["n"].shape[0]
-        for path, val in params.items():
-            self._kinds[path] = _merge_kind(self._kinds.get(path), _param_kind(val))
+            self._grid = {key: np.array(val) for key, val in batch.grid.items()}
+            self._k = batch.cols["brdf_order"].shape[1]
+            self._n_layers = batch.cols["n"].shape[1]
+        for params in batch.params:
+            for path, val in params.items():
+                self._kinds[path] = _merge_kind(self._kinds.get(path), _param_kind(val))
 
     # -- journal --------------------------------------------------------------------
 
@@ -1286,13 +1339,15 @@ class ResultWriter:
             _fsync_dir(jp.parent)
         self._journal_ok = True
 
-    def _append(self, case: int, parts: list) -> None:
-        """Append one record with a single write; undo a partial write on error."""
+    def _append(self, cases: int | list[int], parts: list) -> None:
+        """Append one record (the header, or of ``cases``) with a single write; undo a
+        partial write on error."""
         crc = 0
         length = 0
         for part in parts:
             crc = zlib.crc32(part, crc)
             length += part.nbytes if isinstance(part, (np.ndarray, np.generic)) else len(part)
+        case = cases if isinstance(cases, int) else cases[0]
         head = _journal_head(case, length, crc)
         total = len(head) + length
         fd = self._jfd
@@ -1313,7 +1368,9 @@ class ResultWriter:
                 pass
             raise
         if case >= 0:
-            self._jspans[case] = (self._jend + _JHEAD.size, length)
+            span = (self._jend + _JHEAD.size, length)
+            for i in cases:
+                self._jspans[i] = span
         self._jend += total
 
     def _close_journal(self) -> None:
@@ -1324,8 +1381,79 @@ class ResultWriter:
     def __del__(self) -> None:
         try:
             self._close_journal()
+            self._drop_stage()
         except Exception:  # noqa: BLE001 (interpreter shutdown)
             pass
+
+    # -- the staging file -------------------------------------------------------------
+
+    def _stage_add(self, batches: list[_Batch]) -> None:
+        """Put newly committed cases into the staging file (starting it if needed).
+
+        The cases are already safe in the journal: when the staging file cannot be
+        written, it is dropped with a warning and the main file is built from the
+        journal instead, to the end of this writer.
+        """
+        if self._stage_failed:
+            return
+        try:
+            if self._stage is None:
+                self._stage_open()
+            else:
+                items = [(i, b, row) for b in batches for row, i in enumerate(b.cases)]
+                self._write_items(self._stage, items, self._stage_handles, self._stage_by_path)
+            # the data on disk now, while the kernel runs (the final fsync has less to do)
+            os.fsync(self._stage.id.get_vfd_handle())
+        except Exception as exc:  # noqa: BLE001 (an optimization; the journal has the data)
+            self._drop_stage()
+            self._stage_failed = True
+            warnings.warn(
+                f"{self.stage_path}: {exc}; the results file is built from the journal",
+                stacklevel=3,
+            )
+        except BaseException:
+            self._drop_stage()
+            raise
+
+    def _stage_open(self) -> None:
+        """Start the staging file: the main file's image with every finished case."""
+        if self.stage_path.exists():
+            self.stage_path.unlink()
+        new = self._prepare_image(self.stage_path)
+        f = h5py.File(self.stage_path, "w" if new else "r+")
+        self._stage = f
+        self._stage_handles, self._stage_by_path = self._handles(f, new)
+        self._fill_pending(f, self._stage_handles, self._stage_by_path)
+
+    def _drop_stage(self) -> None:
+        f, self._stage = self._stage, None
+        self._stage_handles, self._stage_by_path = {}, {}
+        if f is not None:
+            try:
+                f.close()
+            finally:
+                if self.stage_path.exists():
+                    self.stage_path.unlink()
+
+    def _prepare_image(self, target: Path) -> bool:
+        """Make way for a new image of the main file at ``target``: True when it starts
+        empty (every finished case then comes from the journal), False when ``target``
+        is now a copy of the main file (the pending cases are to be added)."""
+        if target.exists():
+            target.unlink()
+        new = not (self._main_ours and self.path.exists())
+        if new:
+            self._pending |= self._in_main
+            self._in_main = set()
+            self._by_path = None
+            missing = sorted(self._pending - set(self._jspans))
+            if missing:
+                raise FileNotFoundError(
+                    f"{self.path} vanished and the journal lacks cases {missing}"
+                )
+        else:
+            shutil.copyfile(self.path, target)
+        return new
 
     # -- public API -----------------------------------------------------------------
 
@@ -1346,7 +1474,7 @@ class ResultWriter:
 
         The case is appended to the journal with one ``write`` (plus an ``fsync`` when
         the writer is ``durable``); the main file is rebuilt when ``commit_interval_s``
-        has passed and always at the first commit.
+        has passed and always at the first commit. :meth:`commit_many` stores several.
 
         Parameters
         ----------
@@ -1369,21 +1497,88 @@ class ResultWriter:
             For an index out of range or already finished, or a case whose angles, bins,
             ``max_order`` or layer count differ from the file's.
         """
+        self.commit_many(
+            [case_index], [result], [params], [channel], [single_analytic_brdf],
+            [single_analytic_btdf],
+        )  # fmt: skip
+
+    def commit_many(
+        self,
+        case_indices: Sequence[int],
+        results: Sequence[Result],
+        params: Sequence[Mapping[str, Any] | None] | None = None,
+        channels: Sequence[str | None] | None = None,
+        single_analytic_brdf: Sequence[np.ndarray | None] | None = None,
+        single_analytic_btdf: Sequence[np.ndarray | None] | None = None,
+    ) -> None:
+        """Store several finished cases at once (e.g. those a wave of a sweep finished).
+
+        Each case is stored as by :meth:`commit`, and all of them atomically: they are
+        appended to the journal as one record with one ``write`` (one per run of cases
+        with the same ledger terms and estimator), so that a kill keeps all or none of
+        them. Per case, this costs a fraction of a :meth:`commit`.
+
+        Parameters
+        ----------
+        case_indices : sequence of int
+            Indices of the cases, distinct, each in ``[0, n_cases)``.
+        results : sequence of Result
+            Their tables and totals, one per index.
+        params, channels, single_analytic_brdf, single_analytic_btdf : sequence, optional
+            One entry per case, as the arguments of :meth:`commit` (None: not given).
+
+        Raises
+        ------
+        ValueError
+            As :meth:`commit`, naming the case; also for sequences of unequal length.
+            Nothing is stored then.
+        """
         if self._closed or self._read_only:
             raise ValueError("commit on a closed ResultWriter")
-        index = int(case_index)
-        if not 0 <= index < self.n_cases:
-            raise ValueError(f"case_index = {case_index} outside [0, {self.n_cases})")
-        if index in self._in_main or index in self._pending:
-            raise ValueError(f"case {index} is already stored in {self.path}")
-        record = _case_record(result, params, channel, single_analytic_brdf, single_analytic_btdf)
-        self._check_shape(index, record)
-        parts = _encode_case(record)
+        indices = [int(i) for i in case_indices]
+        c = len(indices)
+        extra = [params, channels, single_analytic_brdf, single_analytic_btdf]
+        extra = [[None] * c if x is None else list(x) for x in extra]
+        if len(results) != c or any(len(x) != c for x in extra):
+            raise ValueError("commit_many: case_indices, results and the optional sequences "
+                             "must have one entry per case")  # fmt: skip
+        if not c:
+            return
+        for index, given in zip(indices, case_indices, strict=True):
+            if not 0 <= index < self.n_cases:
+                raise ValueError(f"case_index = {given} outside [0, {self.n_cases})")
+            if index in self._in_main or index in self._pending:
+                raise ValueError(f"case {index} is already stored in {self.path}")
+        if len(set(indices)) != c:
+            raise ValueError(f"commit_many: case indices repeat in {indices}")
+        # runs of cases that store the same variables, one record each
+        batches = []
+        k0 = 0
+        layouts = [_layout_of(r) for r in results]
+        while k0 < c:
+            k1 = k0 + 1
+            while k1 < c and layouts[k1] == layouts[k0]:
+                k1 += 1
+            sl = slice(k0, k1)
+            batch = _batch_record(indices[sl], results[sl], *(x[sl] for x in extra))
+            self._check_shape(batch)
+            if batches and any(
+                not np.array_equal(batch.grid[key], batches[0].grid[key]) for key in batch.grid
+            ):
+                raise ValueError(
+                    f"case {batch.cases[0]}: theta_i or the bins differ from case "
+                    f"{batches[0].cases[0]} (a results file shares theta_i, theta_o and phi bins)"
+                )
+            batches.append(batch)
+            k0 = k1
+        parts = [_encode_batch(b) for b in batches]
         if self._jfd is None:
             self._open_journal()
-        self._append(index, parts)
-        self._learn(record)
-        self._pending.add(index)
+        for batch, part in zip(batches, parts, strict=True):
+            self._append(batch.cases, part)
+            self._learn(batch)
+            self._pending.update(batch.cases)
+        self._stage_add(batches)
         if self._fresh or time.monotonic() >= self._next_rebuild:
             self.flush()
 
@@ -1400,35 +1595,35 @@ class ResultWriter:
                 _fsync_file(self.path)
             return
         start = time.monotonic()
-        if self.tmp_path.exists():
-            self.tmp_path.unlink()
-        new = not (self._main_ours and self.path.exists())
-        if new:  # a new file: every finished case, from the journal
-            self._pending |= self._in_main
-            self._in_main = set()
-            missing = sorted(self._pending - set(self._jspans))
-            if missing:
-                raise FileNotFoundError(
-                    f"{self.path} vanished and the journal lacks cases {missing}"
-                )
+        if self._stage is not None:  # a copy of the staging file, which has every case
+            self._finish(self._stage, self._stage_handles, self._stage_by_path)
+            self._stage.flush()
+            if self.tmp_path.exists():
+                self.tmp_path.unlink()
+            shutil.copyfile(self.stage_path, self.tmp_path)
+            by_path = dict(self._stage_by_path)
         else:
-            shutil.copyfile(self.path, self.tmp_path)
-        with h5py.File(self.tmp_path, "w" if new else "r+") as f:
-            by_path = self._fill(f, new)
+            new = self._prepare_image(self.tmp_path)
+            with h5py.File(self.tmp_path, "w" if new else "r+") as f:
+                by_path = self._fill(f, new)
         if sync:
             _fsync_file(self.tmp_path)
         os.replace(self.tmp_path, self.path)
         if sync:
             _fsync_dir(self.path.parent)
+        self._replaced(by_path)
+        took = time.monotonic() - start
+        self._next_rebuild = time.monotonic() + max(
+            self.commit_interval_s, _REBUILD_WAIT_FACTOR * took
+        )
+
+    def _replaced(self, by_path: dict[str, str]) -> None:
+        """Bookkeeping after the main file was replaced by an image with every case."""
         self._by_path = by_path
         self._in_main |= self._pending
         self._pending = set()
         self._main_ours = True
         self._fresh = False
-        took = time.monotonic() - start
-        self._next_rebuild = time.monotonic() + max(
-            self.commit_interval_s, _REBUILD_WAIT_FACTOR * took
-        )
 
     def close(self) -> None:
         """Write the final main file (fsync'ed), then remove the journal."""
@@ -1437,7 +1632,18 @@ class ResultWriter:
         if self._read_only:
             self._closed = True
             return
-        self._rebuild(sync=True)
+        if self._stage is not None:  # the staging file becomes the main file
+            f = self._stage
+            self._finish(f, self._stage_handles, self._stage_by_path)
+            by_path = dict(self._stage_by_path)
+            self._stage = None
+            f.close()
+            _fsync_file(self.stage_path)
+            os.replace(self.stage_path, self.path)
+            _fsync_dir(self.path.parent)
+            self._replaced(by_path)
+        else:
+            self._rebuild(sync=True)
         self._close_journal()
         if self._main_ours and self.path.exists() and self.journal_path.exists():
             if self.journal_path.is_dir():
@@ -1456,10 +1662,19 @@ class ResultWriter:
     # -- main-file writing ----------------------------------------------------------
 
     def _fill(self, f: h5py.File, new: bool) -> dict[str, str]:
-        """Add the pending cases (from memory or the journal) to the open main file ``f``.
+        """Add the pending cases (from the journal) to the open main file ``f`` and
+        write its attributes.
 
         Returns the swept-parameter variables of ``f``, config path -> variable name.
         """
+        handles, by_path = self._handles(f, new)
+        self._fill_pending(f, handles, by_path)
+        self._finish(f, handles, by_path)
+        return by_path
+
+    def _handles(self, f: h5py.File, new: bool) -> tuple[dict, dict[str, str]]:
+        """The datasets of ``f`` by name (the layout created first if ``new``) and its
+        swept-parameter variables by config path."""
         handles: dict[str, h5py.Dataset]
         if new:
             assert self._grid is not None and self._k is not None
@@ -1478,33 +1693,52 @@ class ResultWriter:
             by_path = {
                 str(ds.attrs["path"]): name for name, ds in handles.items() if "path" in ds.attrs
             }
-        order = sorted(self._pending)
-        payloads = _read_payloads(self.journal_path, self._jspans, order)
-        # runs of consecutive cases of one schema, written with one slice per variable
-        run: list[_Case] = []
-        run_bytes = 0
-        first = -1
-        for index, payload in zip(order, payloads, strict=True):
-            case = _decode_case(payload)
-            if run and (
-                index != first + len(run)
-                or case.schema.encoded != run[0].schema.encoded
-                or run_bytes > _RUN_BYTES
-            ):
-                self._put_run(f, first, run, handles, by_path)
-                run, run_bytes = [], 0
-            if not run:
-                first = index
-            run.append(case)
-            run_bytes += case.schema.size
-        if run:
-            self._put_run(f, first, run, handles, by_path)
+        return handles, by_path
+
+    def _fill_pending(self, f: h5py.File, handles: dict, by_path: dict) -> None:
+        """Write the pending cases into ``f``, read back from the journal."""
+        spans = list(dict.fromkeys(self._jspans[i] for i in sorted(self._pending)))
+        items = []
+        pending = self._pending
+        for payload in _read_records(self.journal_path, spans):
+            batch = _decode_batch(payload)
+            items += [(i, batch, row) for row, i in enumerate(batch.cases) if i in pending]
+        self._write_items(f, items, handles, by_path)
+
+    def _write_items(
+        self, f: h5py.File, items: list[tuple[int, _Batch, int]], handles: dict, by_path: dict
+    ) -> None:
+        """Write cases ``(index, record, row)`` into ``f``: runs of consecutive cases of one
+        layout, one slice per variable."""
+        items.sort(key=lambda item: item[0])
+        segments: list[tuple[_Batch, int, int]] = []  # (record, first row, end row)
+        first = n_run = run_bytes = 0
+        for index, batch, row in items:
+            if segments:
+                last = segments[-1][0]
+                if index != first + n_run or (
+                    last is not batch and (run_bytes > _RUN_BYTES or last.layout != batch.layout)
+                ):  # a run that spans records is joined in memory: at most ~_RUN_BYTES
+                    self._put_run(f, first, segments, handles, by_path)
+                    segments = []
+            if not segments:
+                first, n_run, run_bytes = index, 0, 0
+            if segments and segments[-1][0] is batch and segments[-1][2] == row:
+                segments[-1] = (batch, segments[-1][1], row + 1)
+            else:
+                segments.append((batch, row, row + 1))
+            n_run += 1
+            run_bytes += batch.row_bytes
+        if segments:
+            self._put_run(f, first, segments, handles, by_path)
+
+    def _finish(self, f: h5py.File, handles: dict, by_path: dict) -> None:
+        """The value types of the swept parameters and the file attributes."""
         for path, name in by_path.items():
             kind = self._kinds.get(path)
             if kind is not None and handles[name].attrs.get("value_type") != kind:
                 handles[name].attrs["value_type"] = kind
         self._write_attrs(f)
-        return by_path
 
     def _variable(self, f: h5py.File, name: str, handles: dict) -> h5py.Dataset:
         ds = handles.get(name)
@@ -1520,32 +1754,39 @@ class ResultWriter:
         return ds
 
     def _put_run(
-        self, f: h5py.File, first: int, run: list[_Case], handles: dict, by_path: dict
+        self,
+        f: h5py.File,
+        first: int,
+        segments: list[tuple[_Batch, int, int]],
+        handles: dict,
+        by_path: dict,
     ) -> None:
-        """Write cases ``first, first + 1, ...`` (one schema): one slice per variable."""
-        n = len(run)
+        """Write cases ``first, first + 1, ...`` (rows of records of one layout): one
+        slice per variable."""
+        n = sum(r1 - r0 for _, r0, r1 in segments)
         sl = slice(first, first + n)
-        schema = run[0].schema
-        block = run[0].block if n == 1 else b"".join([c.block for c in run])
-        table = np.frombuffer(block, dtype=schema.dtype, count=n)
-        for name, *_rest in schema.fields:
-            if not name.startswith("grid/"):
-                _write_rows(self._variable(f, name, handles), first, table[name])
-        for part in ("str", "obj"):
-            names = dict.fromkeys(name for c in run for name in c.meta[part])
-            for name in names:
-                ds = self._variable(f, name, handles)
-                vals = [c.meta[part].get(name) for c in run]
-                if part == "obj":
-                    vals = [None if v is None else np.array(v[1], dtype=object) for v in vals]
-                if all(v is not None for v in vals):
-                    ds[sl] = np.array(vals, dtype=object).reshape((n, *ds.shape[1:]))
-                    continue
-                for j, v in enumerate(vals):  # the others keep the fill value
-                    if v is not None:
-                        ds[first + j] = v
+        batch0 = segments[0][0]
+
+        def joined(get) -> list:
+            return [x for b, r0, r1 in segments for x in get(b)[r0:r1]]
+
+        for name in batch0.cols:
+            if len(segments) == 1:
+                _, r0, r1 = segments[0]
+                rows = batch0.cols[name][r0:r1]
+            else:
+                rows = np.concatenate([b.cols[name][r0:r1] for b, r0, r1 in segments])
+            _write_rows(self._variable(f, name, handles), first, rows)
+        for name in batch0.strs:
+            ds = self._variable(f, name, handles)
+            ds[sl] = np.array(joined(lambda b, name=name: b.strs[name]), dtype=object)
+        for name in batch0.objs:
+            ds = self._variable(f, name, handles)
+            vals = [np.array(v[1], dtype=object) for v in joined(lambda b, name=name: b.objs[name])]
+            ds[sl] = np.array(vals, dtype=object).reshape((n, *ds.shape[1:]))
         missing = object()
-        paths = dict.fromkeys(path for c in run for path in c.meta["params"])
+        params = joined(lambda b: b.params)
+        paths = dict.fromkeys(path for pm in params for path in pm)
         for path in paths:
             kind = self._kinds[path]
             name = by_path.get(path)
@@ -1562,7 +1803,7 @@ class ResultWriter:
                 ds.attrs["value_type"] = kind
                 by_path[path] = name
             ds = handles[name]
-            vals = [c.meta["params"].get(path, missing) for c in run]
+            vals = [pm.get(path, missing) for pm in params]
             if _numeric(kind):  # absent -> NaN, the fill value
                 ds[sl] = np.array(
                     [np.nan if v is None or v is missing else float(v) for v in vals],

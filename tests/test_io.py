@@ -280,7 +280,8 @@ def _assert_resumes_with(path: Path, expected: set[int], n: int = 4) -> None:
         if i not in w.done_cases():
             commit_case(w, i)
     w.close()
-    assert not Path(f"{path}.journal").exists() and not Path(f"{path}.tmp").exists()
+    for left in (".journal", ".tmp", ".stage"):
+        assert not Path(f"{path}{left}").exists(), left
     ref = path.with_name(f"ref{n}.h5")
     if not ref.exists():
         write_all(ref, n)
@@ -288,12 +289,19 @@ def _assert_resumes_with(path: Path, expected: set[int], n: int = 4) -> None:
 
 
 def _kill(w: ResultWriter) -> None:
-    """Drop a writer as a kill would: no close(), no final rebuild (only the fd closed)."""
+    """Drop a writer as a kill would: no close(), no final rebuild (only the journal and
+    the staging file closed; the staging file is left behind, as a kill leaves it)."""
     w._close_journal()
+    if w._stage is not None:
+        w._stage.close()
+        w._stage = None
+        assert w.stage_path.exists()
     del w
 
 
-@pytest.mark.parametrize("damage", ["none", "main_deleted", "stray_tmp", "stale_main"])
+@pytest.mark.parametrize(
+    "damage", ["none", "main_deleted", "stray_tmp", "stray_stage", "stale_main"]
+)
 def test05_resume_after_kill(tmp_path, damage):
     path = tmp_path / "r.h5"
     w = ResultWriter(path, CONFIG, 4, commit_interval_s=3600.0)
@@ -307,6 +315,8 @@ def test05_resume_after_kill(tmp_path, damage):
         assert load(path).done.tolist() == [True, True, False, False]  # journal alone
     elif damage == "stray_tmp":
         Path(f"{path}.tmp").write_bytes(b"half-written garbage")
+    elif damage == "stray_stage":
+        Path(f"{path}.stage").write_bytes(b"half-written garbage")
     elif damage == "stale_main":
         pass  # main has case 0, journal has 0 and 1
     _assert_resumes_with(path, {0, 1})
@@ -470,7 +480,7 @@ def _varied_case(i: int):
     return result, extras
 
 
-@pytest.mark.parametrize("mode", ["each", "once", "small_runs", "compressed"])
+@pytest.mark.parametrize("mode", ["each", "once", "small_runs", "compressed", "journal"])
 def test10_rebuild_schedules_give_the_same_file(tmp_path, monkeypatch, mode):
     import sss.io
 
@@ -486,6 +496,8 @@ def test10_rebuild_schedules_give_the_same_file(tmp_path, monkeypatch, mode):
         monkeypatch.setattr(sss.io, "_COMPRESS_BYTES", 256)
     if mode == "each":
         monkeypatch.setattr(sss.io, "_REBUILD_WAIT_FACTOR", 0.0)
+    if mode == "journal":  # no staging file: every snapshot is built from the journal
+        monkeypatch.setattr(ResultWriter, "_stage_add", lambda self, batches: None)
     path = tmp_path / "r.h5"
     interval = 0.0 if mode == "each" else 3600.0
     w = ResultWriter(path, CONFIG, n, commit_interval_s=interval)
@@ -661,8 +673,10 @@ def test13_sigkill_then_resume_is_bit_identical(tmp_path):
                 assert f.attrs["format_version"] == "1"
             snap = load(path, journal=False)
             assert snap.done.sum() >= 1
-        if mode in ("replace", "fill"):
+        if mode == "replace":
             assert Path(f"{path}.tmp").exists()  # the rebuild was cut short
+        if mode == "fill":  # killed while the staging file was being finished
+            assert Path(f"{path}.stage").exists()
         assert set(np.flatnonzero(load(path).done)) >= set(range(committed + 1))
         with warnings.catch_warnings(record=True) as caught:  # a kill may tear a record
             warnings.simplefilter("always")
@@ -678,7 +692,8 @@ def test13_sigkill_then_resume_is_bit_identical(tmp_path):
                 commit_case(w, i)
         w.close()
         assert_same_variables(path, ref)
-        assert not Path(f"{path}.journal").exists() and not Path(f"{path}.tmp").exists()
+        for left in (".journal", ".tmp", ".stage"):
+            assert not Path(f"{path}{left}").exists(), left
 
 
 def test14_commit_cost_report(tmp_path):
@@ -750,3 +765,78 @@ def test_load_selected_variables(tmp_path):
     for name in part.variables:
         np.testing.assert_array_equal(part.variables[name], full.variables[name])
     assert part.cases == full.cases and np.array_equal(part.done, full.done)
+
+
+def test15_commit_many_one_record_per_layout_and_resume(tmp_path):
+    n = 12
+    ref = tmp_path / "ref.h5"
+    with ResultWriter(ref, CONFIG, n) as w:
+        for i in range(n):
+            result, extras = _varied_case(i)
+            w.commit(i, result, **extras)
+
+    def many(w, indices):
+        cases = [_varied_case(i) for i in indices]
+        w.commit_many(
+            indices, [c[0] for c in cases], [c[1]["params"] for c in cases],
+            [c[1]["channel"] for c in cases], [c[1]["single_analytic_brdf"] for c in cases],
+            [c[1]["single_analytic_btdf"] for c in cases],
+        )  # fmt: skip
+
+    path = tmp_path / "r.h5"
+    journal = Path(f"{path}.journal")
+    w = ResultWriter(path, CONFIG, n, commit_interval_s=3600.0)
+    many(w, [3, 8])  # cases 3 and 8 store the same variables: one record
+    assert [r[0] for r in _journal_records(journal)] == [-1, 3]
+    many(w, [0, 1, 2, 4])  # layouts 0 | 1 (extra ledger term) | 2 (no truncated) | 4
+    assert [r[0] for r in _journal_records(journal)] == [-1, 3, 0, 1, 2, 4]
+    # refused as a whole: nothing of the call is stored
+    before = journal.read_bytes()
+    bad, extras = _varied_case(5)
+    bad.brdf = bad.brdf[:, :2]
+    good = _varied_case(6)[0]
+    with pytest.raises(ValueError, match="case 5: brdf: shape"):
+        w.commit_many([6, 5], [good, bad])
+    with pytest.raises(ValueError, match="repeat"):
+        w.commit_many([6, 6], [good, good])
+    with pytest.raises(ValueError, match="already stored"):
+        w.commit_many([6, 4], [good, good])
+    with pytest.raises(ValueError, match="one entry per case"):
+        w.commit_many([6, 7], [good])
+    assert journal.read_bytes() == before and w.done_cases() == {0, 1, 2, 3, 4, 8}
+    _kill(w)
+    assert load(path).done.tolist() == [i in {0, 1, 2, 3, 4, 8} for i in range(n)]
+    w = ResultWriter(path, CONFIG, n)  # resumed from the multi-case records
+    assert w.done_cases() == {0, 1, 2, 3, 4, 8}
+    many(w, [5, 6, 7, 9, 10, 11])
+    w.close()
+    assert_same_variables(path, ref)
+    for left in (".journal", ".tmp", ".stage"):
+        assert not Path(f"{path}{left}").exists(), left
+
+
+def test16_staging_failure_falls_back_to_the_journal(tmp_path, monkeypatch):
+    n = 6
+    ref = tmp_path / "ref.h5"
+    write_all(ref, n)
+    path = tmp_path / "r.h5"
+    w = ResultWriter(path, CONFIG, n, commit_interval_s=3600.0)
+    commit_case(w, 0)
+    commit_case(w, 1)
+    assert w.stage_path.exists()
+    real = ResultWriter._write_items
+
+    def failing(self, f, items, handles, by_path):
+        if f is self._stage:
+            raise OSError("no space left on device (simulated)")
+        return real(self, f, items, handles, by_path)
+
+    monkeypatch.setattr(ResultWriter, "_write_items", failing)
+    with pytest.warns(UserWarning, match="built from the journal"):
+        commit_case(w, 2)  # committed all the same (it is in the journal)
+    assert w._stage is None and not w.stage_path.exists()
+    assert w.done_cases() == {0, 1, 2}
+    for i in range(3, n):
+        commit_case(w, i)  # no staging file any more: nothing to fail
+    w.close()
+    assert_same_variables(path, ref)
