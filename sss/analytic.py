@@ -1000,7 +1000,7 @@ def single_scatter_btdf_table(
     return _tables([stack], theta_i, theta_o_edges, phi_edges, n_quad, (0,))[0, 0]
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+@njit(parallel=True, cache=True, error_model="numpy", nogil=True)
 def _tables_many(
     task_case, task_angle, task_reflect, cos_i, sin_i, cos_theta, sin_theta, w_theta,
     bin_theta, cos_phi, w_phi, bin_phi, w_phi_bin, tau, alb, g, n, out,

@@ -268,7 +268,7 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
     import numpy as np
 
     from . import analytic
-    from .engine import assemble, plan_run
+    from .engine import assemble_many, plan_run
     from .executor import DaskExecutor, InProcessExecutor, split_jobs
     from .io import ResultWriter
     from .plot import plot_brdf, summary_table
@@ -313,34 +313,48 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
     partial: dict[int, dict] = {idx: {} for idx in pending}
     seconds: dict[int, float] = dict.fromkeys(pending, 0.0)
     case0 = None  # (Result, analytic single-scatter BRDF) of case 0, when run here
+
+    def finish(wave):
+        """The cases a wave finished: assembled, with their analytic single-scatter
+        tables from one parallel call (runs where the executor runs the wave)."""
+        finished = []
+        for job, tallies, sec in wave:
+            idx = job.case_index
+            partial[idx].update(tallies)
+            seconds[idx] += sec
+            pending[idx] -= len(job.groups)
+            if pending[idx] == 0:
+                finished.append(idx)
+        if not finished:
+            return None
+        results = assemble_many(
+            [plans[idx] for idx in finished], [partial.pop(idx) for idx in finished],
+            [seconds[idx] for idx in finished],
+        )  # fmt: skip
+        first = results[0]
+        brdf1, btdf1 = analytic.single_scatter_tables(
+            [by_case[idx].stack for idx in finished], first.theta_i,
+            first.theta_o_edges, first.phi_edges,
+        )  # fmt: skip
+        return finished, results, brdf1, btdf1
+
     try:
         jobs = split_jobs(case_plans, executor.workers)
-        for wave in executor.run_waves(jobs, progress=prog.photons_done):
-            finished = []
-            for job, tallies, sec in wave:
-                idx = job.case_index
-                partial[idx].update(tallies)
-                seconds[idx] += sec
-                pending[idx] -= len(job.groups)
-                if pending[idx] == 0:
-                    finished.append(idx)
-            if not finished:
+        for done in executor.run_waves(jobs, progress=prog.photons_done, finish=finish):
+            if done is None:
                 continue
-            # the cases finished together: assembled, their analytic single-scatter
-            # tables computed in one parallel call, then each committed
-            results = [assemble(plans[idx], partial.pop(idx), seconds[idx]) for idx in finished]
-            first = results[0]
-            brdf1, btdf1 = analytic.single_scatter_tables(
-                [by_case[idx].stack for idx in finished], first.theta_i,
-                first.theta_o_edges, first.phi_edges,
+            finished, results, brdf1, btdf1 = done
+            cases = [by_case[idx] for idx in finished]
+            for case, res in zip(cases, results, strict=True):
+                res.info["case_label"] = case.label
+            writer.commit_many(
+                finished, results, [c.params for c in cases], [c.channel or "" for c in cases],
+                brdf1, btdf1,
             )  # fmt: skip
             for k, (idx, res) in enumerate(zip(finished, results, strict=True)):
-                case = by_case[idx]
-                res.info["case_label"] = case.label
-                writer.commit(idx, res, case.params, case.channel or "", brdf1[k], btdf1[k])
                 if idx == 0:  # kept for the figure
                     case0 = (res, brdf1[k])
-                prog.case_done(case.label, seconds[idx])
+                prog.case_done(by_case[idx].label, seconds[idx])
     except KeyboardInterrupt:
         prog.close()
         writer.close()
@@ -383,9 +397,22 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
     return EXIT_OK
 
 
+def quiet_openmp() -> None:
+    """Let idle OpenMP threads sleep instead of spinning (``OMP_WAIT_POLICY=PASSIVE``,
+    unless the environment sets it).
+
+    A batch run stores the cases one wave finished while the kernel runs the next wave;
+    with spinning idle threads (libgomp's default), the numba threads between two
+    parallel regions would take the cores that storing needs. Takes effect only before
+    the first parallel region of the process.
+    """
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``run_sim.py``; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    quiet_openmp()
     if argv and argv[0] in SUBCOMMANDS:  # run_sim.py infer ... / run_sim.py study ...
         import importlib
 

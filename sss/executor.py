@@ -10,9 +10,12 @@ executor, worker count or thread count is used.
 from __future__ import annotations
 
 import os
+import queue
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from .engine import RunPlan
 
@@ -98,13 +101,24 @@ class InProcessExecutor:
             yield from wave
 
     def run_waves(
-        self, jobs: Sequence[Job], progress: Callable[[int], None] | None = None
-    ) -> Iterator[list[tuple[Job, dict, float]]]:
+        self,
+        jobs: Sequence[Job],
+        progress: Callable[[int], None] | None = None,
+        finish: Callable[[list[tuple[Job, dict, float]]], Any] | None = None,
+    ) -> Iterator[Any]:
         """Yield, after each wave of ``WAVE_CHUNKS`` chunks, the jobs it finished.
 
         Jobs of the same table layout share the kernel's parallel batches (many small
         sweep cases then keep every thread busy); jobs are handed back as they finish,
-        as lists of ``(job, tallies, seconds)`` in job order.
+        as lists of ``(job, tallies, seconds)`` in job order, or as what ``finish`` makes
+        of such a list.
+
+        The waves run in a worker thread, one wave ahead of the caller: while the caller
+        stores what one wave finished, the next one runs (the kernel releases the GIL).
+        ``finish`` (e.g. assembling the results) runs in the worker thread too, after
+        its wave, so that numba's parallel regions never run from two threads at once.
+        When the caller stops early (an exception, Ctrl-C), the worker stops after its
+        current parallel batch.
         """
         from .engine import GROUP_CHUNKS, run_many
 
@@ -115,7 +129,15 @@ class InProcessExecutor:
                 chunks.extend((i, t, c) for c in range(j * GROUP_CHUNKS, c1))
         outs: list[dict] = [{} for _ in jobs]
         last_pos = {i: pos for pos, (i, _, _) in enumerate(chunks)}
-        for w0 in range(0, len(chunks), self.WAVE_CHUNKS):
+        stop = threading.Event()
+
+        def tick(n: int) -> None:  # after each parallel batch
+            if stop.is_set():
+                raise _StoppedError
+            if progress is not None:
+                progress(n)
+
+        def compute(w0: int) -> Any:
             wave = chunks[w0 : w0 + self.WAVE_CHUNKS]
             local = sorted({i for i, _, _ in wave})
             index = {i: k for k, i in enumerate(local)}
@@ -125,7 +147,7 @@ class InProcessExecutor:
                 [(index[i], t, c) for i, t, c in wave],
                 [outs[i] for i in local],
                 self.threads,
-                progress,
+                tick,
             )
             seconds = (time.perf_counter() - t0) / max(1, len(local))
             finished = []
@@ -133,11 +155,73 @@ class InProcessExecutor:
                 if last_pos[i] < w0 + len(wave):  # the job's last chunk has run
                     finished.append((jobs[i], outs[i], seconds))
                     outs[i] = {}
-            if finished:
-                yield finished
+            if not finished:
+                return _NOTHING
+            return finished if finish is None else finish(finished)
+
+        ahead = _Ahead(compute, range(0, len(chunks), self.WAVE_CHUNKS), stop)
+        try:
+            for value in ahead:
+                if value is not _NOTHING:
+                    yield value
+        finally:
+            ahead.close()
 
     def close(self) -> None:
         """Nothing to release."""
+
+
+class _StoppedError(Exception):
+    """The consumer of :meth:`InProcessExecutor.run_waves` stopped early."""
+
+
+_NOTHING = object()  # a wave that finished no job
+_DONE = object()  # the worker's last item
+
+
+class _Ahead:
+    """``fn(x) for x in items``, computed in a worker thread one item ahead."""
+
+    def __init__(self, fn: Callable[[Any], Any], items, stop: threading.Event) -> None:
+        self._fn = fn
+        self._items = list(items)
+        self._q: queue.Queue = queue.Queue(maxsize=1)
+        self._stop = stop
+        self._thread = threading.Thread(target=self._work, name="sss-waves", daemon=True)
+        self._thread.start()
+
+    def _work(self) -> None:
+        try:
+            for x in self._items:
+                if self._stop.is_set():
+                    return
+                value = self._fn(x)
+                while not self._stop.is_set():  # a put that gives up once stopped
+                    try:
+                        self._q.put((True, value), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+        except _StoppedError:
+            return
+        except BaseException as exc:  # noqa: BLE001 (handed to the consumer)
+            self._q.put((False, exc))
+            return
+        self._q.put((True, _DONE))
+
+    def __iter__(self) -> Iterator[Any]:
+        while True:
+            ok, value = self._q.get()
+            if not ok:
+                raise value
+            if value is _DONE:
+                return
+            yield value
+
+    def close(self) -> None:
+        """Stop the worker (after its current parallel batch) and wait for it."""
+        self._stop.set()
+        self._thread.join()
 
 
 def _worker_threads() -> int:
@@ -206,11 +290,15 @@ class DaskExecutor:
             yield job, tallies, seconds
 
     def run_waves(
-        self, jobs: Sequence[Job], progress: Callable[[int], None] | None = None
-    ) -> Iterator[list[tuple[Job, dict, float]]]:
-        """:meth:`run`, one finished job per list (jobs finish one at a time here)."""
+        self,
+        jobs: Sequence[Job],
+        progress: Callable[[int], None] | None = None,
+        finish: Callable[[list[tuple[Job, dict, float]]], Any] | None = None,
+    ) -> Iterator[Any]:
+        """:meth:`run`, one finished job per list (jobs finish one at a time here), or
+        what ``finish`` makes of the list (run here, in the caller's thread)."""
         for item in self.run(jobs, progress):
-            yield [item]
+            yield [item] if finish is None else finish([item])
 
     def close(self) -> None:
         """Close the client and, if embedded, the cluster."""

@@ -402,7 +402,7 @@ def walk_chunk(
     scalars[S_INTERACTIONS] += interactions
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+@njit(parallel=True, cache=True, error_model="numpy", nogil=True)
 def run_block(
     tau,
     albedo,
@@ -478,7 +478,7 @@ def _add_into(acc, part):
         a[i] += b[i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def add_slots(tab, order, scalars, absorbed, nee_tab, nee_order, s_tab, s_order, s_scalars,
               s_absorbed, s_nee_tab, s_nee_order, k0, k1):  # fmt: skip
     """Add the chunk slots ``k0 .. k1 - 1`` of a block, one after the other, into one

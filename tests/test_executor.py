@@ -1,0 +1,104 @@
+"""Batched assembly and the in-process executor's worker thread."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from sss import Layer, Stack
+from sss.engine import assemble, assemble_many, plan_run, run_groups
+from sss.executor import InProcessExecutor, Job
+
+FIELDS = (
+    "brdf", "brdf_stderr", "brdf_order", "brdf_single_direct", "btdf", "btdf_stderr",
+    "btdf_order", "R_specular", "R_direct", "R_diffuse", "R_diffuse_stderr", "T_direct",
+    "T_diffuse", "T_diffuse_stderr", "absorbed", "absorbed_stderr", "interactions",
+    "brdf_nee", "brdf_nee_order",
+)  # fmt: skip
+
+
+def _plans():
+    slab = Stack([Layer(optical_depth=1.0, albedo=0.9, g=0.5, n=1.4)])
+    two = Stack(
+        [
+            Layer(optical_depth=0.4, albedo=0.8, g=0.7, n=1.3),
+            Layer(optical_depth=2.0, albedo=0.95, g=-0.2, n=1.5),
+        ]
+    )
+    return [
+        plan_run(slab, [0.0, 50.0], 9000, 1),
+        plan_run(Stack([Layer(optical_depth=1.0, albedo=0.6, g=0.5, n=1.4)]), [0.0, 50.0], 9000, 2),
+        plan_run(slab, [0.0, 50.0], 5000, 3),  # other photons: assembled apart
+        plan_run(slab, [20.0], 9000, 4),  # other angles
+        plan_run(slab, [0.0, 50.0], 9000, 5, estimator="next-event"),
+        plan_run(two, [0.0, 50.0], 300_000, 6),  # several groups per angle
+    ]
+
+
+def test_assemble_many_equals_assemble_case_by_case():
+    plans = _plans()
+    assert plans[-1].n_groups > 1
+    tallies = [run_groups(p) for p in plans]
+    walls = [0.5 + k for k in range(len(plans))]
+    batched = assemble_many(plans, tallies, walls)
+    for plan, tally, wall, got in zip(plans, tallies, walls, batched, strict=True):
+        want = assemble(plan, tally, wall)
+        for name in FIELDS:
+            a, b = getattr(want, name), getattr(got, name)
+            if a is None:
+                assert b is None, name
+                continue
+            assert a.shape == b.shape and a.dtype == b.dtype, name
+            assert np.array_equal(a, b), name
+        assert want.ledger.keys() == got.ledger.keys()
+        for key in want.ledger:
+            assert np.array_equal(want.ledger[key], got.ledger[key]), key
+        assert (got.seed, got.wall_time, got.photons) == (plan.seed, wall, plan.photons)
+    with pytest.raises(ValueError, match="missing"):
+        assemble_many(plans[:2], [tallies[0], {}], walls[:2])
+
+
+def _jobs(n: int) -> list[Job]:
+    slab = Stack([Layer(optical_depth=1.0, albedo=0.9, g=0.5, n=1.4)])
+    plans = [plan_run(slab, [0.0], 3 * 4096, k) for k in range(n)]
+    return [Job(k, p, tuple(p.groups())) for k, p in enumerate(plans)]
+
+
+def test_waves_finish_in_the_worker_and_match_run_groups(monkeypatch):
+    monkeypatch.setattr(InProcessExecutor, "WAVE_CHUNKS", 4)  # several waves, jobs split
+    jobs = _jobs(5)
+    threads = []
+
+    def finish(wave):
+        threads.append(threading.current_thread())
+        return [(job.case_index, tallies) for job, tallies, _ in wave]
+
+    got = {}
+    for wave in InProcessExecutor(2).run_waves(jobs, finish=finish):
+        got.update(wave)
+    assert sorted(got) == list(range(5))
+    assert all(t is not threading.main_thread() for t in threads)
+    for job in jobs:
+        want = run_groups(job.plan)
+        for key, parts in want.items():
+            for a, b in zip(parts, got[job.case_index][key], strict=True):
+                assert np.array_equal(a, b)
+
+
+def test_waves_stop_when_the_caller_stops(monkeypatch):
+    monkeypatch.setattr(InProcessExecutor, "WAVE_CHUNKS", 3)
+    before = {t for t in threading.enumerate() if t.name == "sss-waves"}
+    waves = InProcessExecutor(2).run_waves(_jobs(8))
+    next(waves)
+    waves.close()  # the caller stops: the worker ends after its current batch
+    assert not {t for t in threading.enumerate() if t.name == "sss-waves"} - before
+
+    def fail(wave):
+        raise RuntimeError("finish failed")
+
+    with pytest.raises(RuntimeError, match="finish failed"):
+        for _ in InProcessExecutor(2).run_waves(_jobs(2), finish=fail):
+            pass
+    assert not {t for t in threading.enumerate() if t.name == "sss-waves"} - before
