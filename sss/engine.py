@@ -46,8 +46,15 @@ ESTIMATORS = ("binned", "next-event")
 #: Chunks per reduction group (fixed: part of the result's identity, see RunPlan).
 GROUP_CHUNKS = 64
 
-#: Chunks per parallel kernel call (any value gives the same tallies).
+#: Chunks per parallel kernel call (any value gives the same tallies): at least
+#: ``BATCH_CHUNKS``, and up to ``BATCH_CHUNKS_MAX`` while their tally slots take at most
+#: ``BATCH_BYTES``. Fewer, larger calls cost less Python between them; in a batch run
+#: that stores results while the kernel runs, each call also waits for the GIL.
 BATCH_CHUNKS = 64
+BATCH_CHUNKS_MAX = 128
+BATCH_BYTES = 16 << 20
+#: Chunks a thread takes at a time within a call (numba's parallel chunk size): 1, so
+#: that threads slowed by other work (storing results) do not hold up the others.
 PARALLEL_CHUNKSIZE = 1
 
 #: Default cap on interactions per photon; the weight still alive there is counted
@@ -117,6 +124,16 @@ class RunPlan:
     esc_bottom: np.ndarray = field(default_factory=lambda: np.zeros((1, 10, 1)))
     cos_phi: np.ndarray = field(default_factory=lambda: np.zeros(1))
     sin_phi: np.ndarray = field(default_factory=lambda: np.zeros(1))
+
+    @property
+    def theta_o_edges(self) -> np.ndarray:
+        """Polar bin edges of the tables, degrees (read-only)."""
+        return _table_grid(self.theta_o_bins, self.phi_bins)[0]
+
+    @property
+    def phi_edges(self) -> np.ndarray:
+        """Relative-azimuth bin edges of the tables, degrees (read-only)."""
+        return _table_grid(self.theta_o_bins, self.phi_bins)[1]
 
     @property
     def nee(self) -> bool:
@@ -314,8 +331,10 @@ def run_many(
     try:
         if threads is not None:
             numba.set_num_threads(threads)
-        for b0 in range(0, len(chunks), BATCH_CHUNKS):
-            batch = chunks[b0 : b0 + BATCH_CHUNKS]
+        slot_bytes = sum(a.nbytes for a in first.empty_tally(1))
+        size = max(BATCH_CHUNKS, min(BATCH_CHUNKS_MAX, BATCH_BYTES // slot_bytes))
+        for b0 in range(0, len(chunks), size):
+            batch = chunks[b0 : b0 + size]
             nb = len(batch)
             b_scene = np.array([i for i, _, _ in batch], dtype=np.int64)
             b_cos = np.array([plans[i].cos_i[t] for i, t, _ in batch])
