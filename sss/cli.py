@@ -264,7 +264,17 @@ def _run_models(plan, cases, writer, quiet: bool) -> None:
                 print(f"  simplified: {note}")
 
 
+def _import_plotting() -> None:
+    """Import matplotlib for the figure at the end (a thread runs it during the run)."""
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+
+
 def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
+    import threading
+
+    # matplotlib takes ~0.4 s to import: done meanwhile, while the kernels load and run
+    threading.Thread(target=_import_plotting, name="sss-import", daemon=True).start()
     import numpy as np
 
     from . import analytic
@@ -315,8 +325,9 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
     case0 = None  # (Result, analytic single-scatter BRDF) of case 0, when run here
 
     def finish(wave):
-        """The cases a wave finished: assembled, with their analytic single-scatter
-        tables from one parallel call (runs where the executor runs the wave)."""
+        """The cases a wave finished, their tallies and their analytic single-scatter
+        tables (one parallel call; runs where the executor runs the wave, so that it
+        never overlaps a kernel)."""
         finished = []
         for job, tallies, sec in wave:
             idx = job.case_index
@@ -327,23 +338,23 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
                 finished.append(idx)
         if not finished:
             return None
-        results = assemble_many(
-            [plans[idx] for idx in finished], [partial.pop(idx) for idx in finished],
-            [seconds[idx] for idx in finished],
+        first = plans[finished[0]]
+        tables = analytic.single_scatter_tables(
+            [by_case[idx].stack for idx in finished], first.theta_i, first.theta_o_edges,
+            first.phi_edges,
         )  # fmt: skip
-        first = results[0]
-        brdf1, btdf1 = analytic.single_scatter_tables(
-            [by_case[idx].stack for idx in finished], first.theta_i,
-            first.theta_o_edges, first.phi_edges,
-        )  # fmt: skip
-        return finished, results, brdf1, btdf1
+        return finished, [partial.pop(idx) for idx in finished], tables
 
     try:
         jobs = split_jobs(case_plans, executor.workers)
         for done in executor.run_waves(jobs, progress=prog.photons_done, finish=finish):
             if done is None:
                 continue
-            finished, results, brdf1, btdf1 = done
+            finished, tallies, (brdf1, btdf1) = done
+            # assembled here while the next wave runs
+            results = assemble_many(
+                [plans[idx] for idx in finished], tallies, [seconds[idx] for idx in finished]
+            )
             cases = [by_case[idx] for idx in finished]
             for case, res in zip(cases, results, strict=True):
                 res.info["case_label"] = case.label
