@@ -9,9 +9,9 @@ Measures, in one run on this machine:
   scene with numba's cache warm (fresh interpreter, best of 2 after one more run);
 - a sweep of 1,000 small cases (1e4 photons each, albedo x g grid of a slab) through the
   batch layer (config expansion, engine, analytic tables, HDF5 commits), against the raw
-  engine throughput on the same cases (``sss.simulate`` only, sampled cases, long runs):
-  over the whole run, and per case (the difference with a 100-case sweep, both after a
-  warm-up run in the same process);
+  engine throughput on the same cases (``sss.simulate`` only, sampled cases, runs of 64
+  whole chunks): over the whole run, and per case (the difference with a 100-case
+  sweep, both after a warm-up run in the same process); best of ``--rounds`` rounds;
 - the per-case cost of each step after the kernel, timed alone on the sweep's cases:
   assembling the result, the analytic tables, the journal commit and the final snapshot.
 
@@ -63,11 +63,19 @@ def _wall(
     return time.perf_counter() - t0, p
 
 
-def run(n_cases: int = 1000, photons: int = 10_000, out: Path | None = None) -> dict:
-    """Measure; return the figures (and write them to ``out`` as JSON)."""
-    from .cli import main
+def run(
+    n_cases: int = 1000, photons: int = 10_000, out: Path | None = None, rounds: int = 3
+) -> dict:
+    """Measure; return the figures (and write them to ``out`` as JSON).
+
+    The raw engine rate and the sweep times are the best of ``rounds`` rounds (the
+    machines are shared; the best round is the least disturbed one)."""
+    from .cli import main, quiet_openmp
+
+    quiet_openmp()  # as run_sim.py does, before this process's first parallel region
     from .config import load_config
     from .engine import simulate
+    from .kernel import CHUNK_SIZE
 
     root = Path(__file__).resolve().parents[1]
     run_sim = [sys.executable, str(root / "run_sim.py")] if (root / "run_sim.py").exists() else [
@@ -98,21 +106,25 @@ def run(n_cases: int = 1000, photons: int = 10_000, out: Path | None = None) -> 
             fixed.append(t)
         report["warm_fixed_cost_s"] = min(fixed[1:])
 
-        # raw engine throughput on a sample of the same cases, long runs
+        # raw engine throughput on a sample of the same cases, long runs of whole chunks
+        # (64 a run, so that every thread gets the same share); best of the rounds
         plan = load_config(sweep)
         sample = plan.cases[:: max(1, len(plan.cases) // 10)]
         simulate(sample[0].stack, [0.0], 1000, 1)  # compile / warm
-        raw_photons, raw_time = 0, 0.0
-        for case in sample:
-            res = simulate(case.stack, [0.0], 20 * photons, 1)
-            raw_photons += res.photons
-            raw_time += res.wall_time
-        report["raw_engine_photons_per_s"] = raw_photons / raw_time
+        raw = []
+        for _ in range(rounds):
+            raw_photons, raw_time = 0, 0.0
+            for case in sample:
+                res = simulate(case.stack, [0.0], 64 * CHUNK_SIZE, 1)
+                raw_photons += res.photons
+                raw_time += res.wall_time
+            raw.append(raw_photons / raw_time)
+        report["raw_engine_photons_per_s"] = max(raw)
 
         # a warm-up run first (this process's first run imports the output, plotting and
-        # analytic modules and loads their cached kernels), then a tenth of the sweep: the
-        # difference of the two timed runs isolates the per-case cost from the fixed cost
-        # of a run (the first commit, the final plot)
+        # analytic modules and loads their cached kernels), then, in each round, a tenth
+        # of the sweep and the whole sweep: the difference of the best times isolates the
+        # per-case cost from the fixed cost of a run (the first commit, the final plot)
         warm = tmp / "warm.toml"
         warm.write_text(SWEEP.format(photons=photons, n_albedo=1, n_g=n_g))
         if main([str(warm), "--out", str(tmp / "warm.h5"), "--quiet"]) != 0:
@@ -120,21 +132,25 @@ def run(n_cases: int = 1000, photons: int = 10_000, out: Path | None = None) -> 
         small = tmp / "small.toml"
         small.write_text(SWEEP.format(photons=photons, n_albedo=max(1, n_albedo // 10), n_g=n_g))
         n_small = len(load_config(small).cases)
-        t0 = time.perf_counter()
-        rc = main([str(small), "--out", str(tmp / "small.h5"), "--quiet"])
-        small_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        rc |= main([str(sweep), "--out", str(tmp / "sweep.h5"), "--quiet"])
-        sweep_s = time.perf_counter() - t0
-        if rc != 0:
-            raise RuntimeError("the sweep failed")
+        small_t, sweep_t = [], []
+        for k in range(rounds):
+            for cfg, times in ((small, small_t), (sweep, sweep_t)):
+                t0 = time.perf_counter()
+                rc = main([str(cfg), "--out", str(tmp / f"{cfg.stem}{k}.h5"), "--quiet"])
+                times.append(time.perf_counter() - t0)
+                if rc != 0:
+                    raise RuntimeError(f"the sweep {cfg.name} failed")
+        small_s, sweep_s = min(small_t), min(sweep_t)
         total = photons * len(plan.cases)
         per_case = (sweep_s - small_s) / (len(plan.cases) - n_small)
         raw_per_case = photons / report["raw_engine_photons_per_s"]
+        report["rounds"] = rounds
         report["per_case_marginal_s"] = per_case
         report["per_case_raw_engine_s"] = raw_per_case
         report["per_case_over_raw"] = raw_per_case / per_case
         report["sweep_wall_s"] = sweep_s
+        report["sweep_wall_s_all_rounds"] = sweep_t
+        report["small_sweep_wall_s_all_rounds"] = small_t
         report["sweep_photons_per_s"] = total / sweep_s
         report["sweep_over_raw"] = (
             report["sweep_photons_per_s"] / report["raw_engine_photons_per_s"]
@@ -149,29 +165,41 @@ def run(n_cases: int = 1000, photons: int = 10_000, out: Path | None = None) -> 
 
 def _parts(plan, photons: int, tmp: Path) -> dict:
     """Per-case seconds of the steps after the kernel, each timed alone on the sweep's
-    cases: assembling the result, the analytic tables (batched, as the batch layer does),
-    the journal commit and the final snapshot (``close``)."""
+    cases and batched as the batch layer batches them (the cases of a wave together):
+    assembling the results, the analytic tables, the journal commit and the final
+    snapshot (``close``)."""
     from .analytic import single_scatter_tables
-    from .engine import assemble, plan_run, run_groups
+    from .engine import assemble_many, plan_run, run_groups
+    from .executor import InProcessExecutor
     from .io import ResultWriter
 
     cases = plan.cases
-    p0 = plan_run(cases[0].stack, [0.0], photons, 1)
-    tallies = run_groups(p0)
-    res = assemble(p0, tallies, 0.0)
     n = len(cases)
+    plans = [plan_run(c.stack, [0.0], photons, 1) for c in cases]
+    tallies = run_groups(plans[0])
+    per_wave = max(1, InProcessExecutor.WAVE_CHUNKS // plans[0].n_chunks)
+    waves = [range(k, min(n, k + per_wave)) for k in range(0, n, per_wave)]
     t0 = time.perf_counter()
-    for _ in range(n):
-        assemble(p0, tallies, 0.0)
+    results = []
+    for wave in waves:
+        results += assemble_many([plans[k] for k in wave], [tallies] * len(wave),
+                                 [0.0] * len(wave))  # fmt: skip
     t_assemble = (time.perf_counter() - t0) / n
-    stacks = [c.stack for c in cases]
+    first = results[0]
     t0 = time.perf_counter()
-    brdf, btdf = single_scatter_tables(stacks, [0.0], res.theta_o_edges, res.phi_edges)
+    tables = [
+        single_scatter_tables([cases[k].stack for k in wave], [0.0], first.theta_o_edges,
+                              first.phi_edges)
+        for wave in waves
+    ]  # fmt: skip
     t_tables = (time.perf_counter() - t0) / n
     writer = ResultWriter(tmp / "parts.h5", plan.resolved_toml(), n)
     t0 = time.perf_counter()
-    for k, case in enumerate(cases):
-        writer.commit(k, res, case.params, case.channel or "", brdf[k], btdf[k])
+    for wave, (brdf, btdf) in zip(waves, tables, strict=True):
+        writer.commit_many(
+            list(wave), [results[k] for k in wave], [cases[k].params for k in wave],
+            [cases[k].channel or "" for k in wave], brdf, btdf,
+        )  # fmt: skip
     t_commit = (time.perf_counter() - t0) / n
     t0 = time.perf_counter()
     writer.close()
@@ -187,13 +215,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--cases", type=int, default=1000, help="cases in the sweep (>= 10)")
     p.add_argument("--photons", type=int, default=10_000, help="photons per case (>= 100)")
+    p.add_argument("--rounds", type=int, default=3, help="rounds; best of them (>= 1)")
     p.add_argument("--out", type=Path, default=Path("results/bench_batch.json"))
     args = p.parse_args(argv)
+    if args.rounds < 1:
+        p.error(f"--rounds = {args.rounds} outside allowed range >= 1")
     if args.cases < 10:
         p.error(f"--cases = {args.cases} outside allowed range >= 10")
     if args.photons < 100:
         p.error(f"--photons = {args.photons} outside allowed range >= 100")
-    rep = run(args.cases, args.photons, args.out)
+    rep = run(args.cases, args.photons, args.out, args.rounds)
     print(f"run_sim.py --help:             {rep['help_s']:.3f} s")
     print(f"run_sim.py --dry-run ({rep['n_cases']} cases): {rep['dry_run_s']:.3f} s")
     print(f"warm fixed cost of a run:      {rep['warm_fixed_cost_s']:.3f} s")
