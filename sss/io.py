@@ -24,22 +24,27 @@ JSON in ``params_json``.
 Durability
 ----------
 :class:`ResultWriter` appends every finished case to the journal ``<path>.journal``: one
-append-only file of self-delimiting records (magic, case index, length and CRC-32 of the
-header and of the payload), each written with a single ``write`` call. Once
-:meth:`ResultWriter.commit` returns, the record is in the operating system's page cache,
-so a kill of the process (SIGKILL included) cannot lose it; a record cut short by a kill
-fails its length or checksum test and is ignored, and truncated on the next commit. With
+append-only file of self-delimiting records (magic, first case index, length and CRC-32
+of the header and of the payload), each written with a single ``write`` call. A record
+holds one or several cases (:meth:`ResultWriter.commit_many` stores the cases a wave of a
+sweep finished as one record, one column of all of them per variable). Once a commit
+returns, the record is in the operating system's page cache, so a kill of the process
+(SIGKILL included) cannot lose it; a record cut short by a kill fails its length or
+checksum test and is ignored (all of its cases), and truncated on the next commit. With
 ``durable=True`` each record is also ``fsync``'ed, which protects committed cases against
 a power loss or kernel crash as well. The first record of the journal holds the config
 (and its sha256), so a journal from another config is refused like the main file.
 
-At most every ``commit_interval_s`` seconds, and always at the first commit and on
-:meth:`ResultWriter.close`, the writer rebuilds the main file: it copies the last snapshot
-to ``<path>.tmp`` (or creates it), writes the new cases into it (read back from the
-journal; one slice per variable for each run of consecutive cases) and ``os.replace``'s
-it onto ``path``. ``path`` is therefore always absent, the previous complete snapshot or
-the new one. Snapshots are fsync'ed before the replace when ``durable=True``, and the
-final one of :meth:`ResultWriter.close` always; only then is the journal removed.
+The next main file is built beside it in ``<path>.stage``, kept open: every commit writes
+its cases into it from memory (one slice per variable for each run of consecutive cases)
+and fsyncs it, while the caller goes on. At most every ``commit_interval_s`` seconds, and
+always at the first commit, the writer copies it to ``<path>.tmp`` and ``os.replace``'s
+that onto ``path``; :meth:`ResultWriter.close` finishes the staging file, fsyncs it and
+renames it onto ``path``. ``path`` is therefore always absent, the previous complete
+snapshot or the new one. Snapshots are fsync'ed before the replace when ``durable=True``,
+and the final file always; only then is the journal removed. The journal is read back
+only to start the staging file of a resumed run, and to build the snapshots instead when
+the staging file cannot be written (a warning says so).
 
 A writer opened on an existing file with the same config resumes: the finished cases of
 the main file and of the journal are :meth:`ResultWriter.done_cases`, and writing the
@@ -108,9 +113,9 @@ _NOT_PER_CASE = frozenset(
 )
 #: A rebuild of the main file waits at least this many times its own duration.
 _REBUILD_WAIT_FACTOR = 39.0
-#: Bytes of cases written to the main file at once (one slice per variable); the cases
-#: are read back from the journal (the page cache) rather than kept in memory, which
-#: would cost a page fault per 4 KiB at every commit.
+#: Most bytes of cases from several journal records joined in memory to be written to
+#: the main file at once (one slice per variable); the cases of one record are written
+#: together whatever their size.
 _RUN_BYTES = 8 << 20
 #: Per-case size (bytes) from which a variable is stored compressed (gzip level 1, one
 #: case per chunk). Deflate costs ~5 ns a byte (0.1-0.3 ms for a 26 KiB table of 10
@@ -1071,8 +1076,9 @@ class ResultWriter:
     Parameters
     ----------
     path : str or os.PathLike
-        The results file (``.h5``). Next to it live the journal ``<path>.journal`` (one
-        record per finished case, until :meth:`close`) and, briefly, ``<path>.tmp``.
+        The results file (``.h5``). Next to it live the journal ``<path>.journal`` (the
+        finished cases, until :meth:`close`), the staging file ``<path>.stage`` (the next
+        main file, from the first commit to :meth:`close`) and, briefly, ``<path>.tmp``.
     config_toml : str
         Resolved config text; stored as the file attribute ``config_toml`` and used to
         decide whether an existing file may be resumed.
