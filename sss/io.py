@@ -821,12 +821,26 @@ def _pread(fd: int, n: int, offset: int) -> bytes:
     return b"".join(chunks)
 
 
+class _OldJournalError(ValueError):
+    """A journal written in another journal format (another sss version)."""
+
+    def __init__(self, version: int) -> None:
+        super().__init__(f"journal format {version}, this sss reads format {_JVERSION}")
+        self.version = version
+
+
 def _scan_journal(path: Path) -> tuple[dict[str, Any] | None, dict[int, tuple[int, int]], int, int]:
     """Read a journal: ``(header meta or None, {case: (offset, length) of its record},
     valid end, size)``.
 
     Reading stops at the first record that is incomplete or fails a checksum; ``valid
     end`` is the byte offset after the last good record (0 when even the header is bad).
+
+    Raises
+    ------
+    _OldJournalError
+        When the header is intact but of another journal format (its cases cannot be
+        read here, and must not be overwritten).
     """
     meta: dict[str, Any] | None = None
     records: dict[int, tuple[int, int]] = {}
@@ -842,6 +856,8 @@ def _scan_journal(path: Path) -> tuple[dict[str, Any] | None, dict[int, tuple[in
             magic, version, case, length, crc, head_crc = _JHEAD.unpack(head)
             if magic != _JMAGIC or zlib.crc32(head[: _JHEAD_CRC.size]) != head_crc:
                 break
+            if version != _JVERSION and pos == 0:
+                raise _OldJournalError(version)
             if version != _JVERSION or length > size - pos - _JHEAD.size:
                 break
             payload = _pread(fd, length, pos + _JHEAD.size)
@@ -1245,7 +1261,13 @@ class ResultWriter:
             )
         if not jp.exists():
             return
-        meta, spans, end, size = _scan_journal(jp)
+        try:
+            meta, spans, end, size = _scan_journal(jp)
+        except _OldJournalError as exc:
+            raise ResultFileConflict(
+                f"{jp} is the journal of a run by another sss version ({exc}); finish that "
+                "run with that version, or use --overwrite to start again"
+            ) from None
         if meta is None:  # empty, or killed while writing its header: nothing committed
             return
         mismatch = self._journal_mismatch(meta)

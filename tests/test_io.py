@@ -840,3 +840,31 @@ def test16_staging_failure_falls_back_to_the_journal(tmp_path, monkeypatch):
         commit_case(w, i)  # no staging file any more: nothing to fail
     w.close()
     assert_same_variables(path, ref)
+
+
+def test17_journal_of_another_format_is_refused_not_overwritten(tmp_path):
+    import struct
+    import zlib
+
+    path = tmp_path / "r.h5"
+    journal = Path(f"{path}.journal")
+    w = ResultWriter(path, CONFIG, 3, commit_interval_s=3600.0)
+    commit_case(w, 0)
+    commit_case(w, 1)
+    _kill(w)
+    path.unlink()  # only the journal holds the cases
+    data = bytearray(journal.read_bytes())
+    head = bytearray(data[:28])
+    struct.pack_into("<I", head, 4, 1)  # the header record of journal format 1
+    data[:28] = head
+    data[28:32] = struct.pack("<I", zlib.crc32(bytes(head)))
+    journal.write_bytes(bytes(data))
+    with pytest.raises(ResultFileConflict, match="another sss version.*--overwrite"):
+        ResultWriter(path, CONFIG, 3)
+    assert journal.read_bytes() == bytes(data)  # refused: nothing changed
+    with pytest.warns(UserWarning, match="ignoring the journal .*journal format 1"):
+        with pytest.raises(FileNotFoundError):
+            load(path)
+    with ResultWriter(path, CONFIG, 3, overwrite=True) as w:
+        commit_case(w, 2)
+    assert load(path).done.tolist() == [False, False, True]
