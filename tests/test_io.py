@@ -409,14 +409,19 @@ def test07_conflicts_and_overwrite(tmp_path):
     assert load(other).done.all()
 
 
-def test08_journal_conflicts(tmp_path):
+def _journal_only(tmp_path: Path, n: int) -> tuple[Path, Path]:
+    """A killed run of ``n`` cases whose cases 0 and 1 are only in the journal."""
     path = tmp_path / "r.h5"
-    journal = Path(f"{path}.journal")
-    w = ResultWriter(path, CONFIG, 4, commit_interval_s=3600.0)
+    w = ResultWriter(path, CONFIG, n, commit_interval_s=3600.0)
     commit_case(w, 0)
     commit_case(w, 1)
     _kill(w)
     path.unlink()  # only the journal is left: it carries the config
+    return path, Path(f"{path}.journal")
+
+
+def test08_journal_conflicts(tmp_path):
+    path, journal = _journal_only(tmp_path, 4)
     for config, n in ((CONFIG + "# changed\n", 4), (CONFIG, 5)):
         with pytest.raises(ResultFileConflict, match="journal .*different config"):
             ResultWriter(path, config, n)
@@ -846,13 +851,7 @@ def test17_journal_of_another_format_is_refused_not_overwritten(tmp_path):
     import struct
     import zlib
 
-    path = tmp_path / "r.h5"
-    journal = Path(f"{path}.journal")
-    w = ResultWriter(path, CONFIG, 3, commit_interval_s=3600.0)
-    commit_case(w, 0)
-    commit_case(w, 1)
-    _kill(w)
-    path.unlink()  # only the journal holds the cases
+    path, journal = _journal_only(tmp_path, 3)
     data = bytearray(journal.read_bytes())
     head = bytearray(data[:28])
     struct.pack_into("<I", head, 4, 1)  # the header record of journal format 1
