@@ -11,7 +11,8 @@ Measures, in one run on this machine:
   batch layer (config expansion, engine, analytic tables, HDF5 commits), against the raw
   engine throughput on the same cases (``sss.simulate`` only, sampled cases, runs of 64
   whole chunks): over the whole run, and per case (the difference with a 100-case
-  sweep, both after a warm-up run in the same process); best of ``--rounds`` rounds;
+  sweep, both after a warm-up run in the same process), into new files and over the
+  last round's files (``--overwrite``); best of ``--rounds`` rounds;
 - the per-case cost of each step after the kernel, timed alone on the sweep's cases:
   assembling the result, the analytic tables, the journal commit and the final snapshot.
 
@@ -106,25 +107,18 @@ def run(
             fixed.append(t)
         report["warm_fixed_cost_s"] = min(fixed[1:])
 
-        # raw engine throughput on a sample of the same cases, long runs of whole chunks
-        # (64 a run, so that every thread gets the same share); best of the rounds
+        # In each round, interleaved so that all see the same machine: the raw engine on
+        # a sample of the same cases (runs of 64 whole chunks, so that every thread gets
+        # the same share), a tenth of the sweep and the whole sweep into new files, and
+        # the same two over the last round's files (--overwrite: the pages of the file
+        # it replaces are reused; on a virtual machine that hands freed memory back to
+        # its host, fresh pages cost several times more). The difference of the best
+        # sweep times isolates the per-case cost from the fixed cost of a run (the first
+        # commit, the final plot). A warm-up run first: this process's first run imports
+        # the output, plotting and analytic modules and loads their cached kernels.
         plan = load_config(sweep)
         sample = plan.cases[:: max(1, len(plan.cases) // 10)]
         simulate(sample[0].stack, [0.0], 1000, 1)  # compile / warm
-        raw = []
-        for _ in range(rounds):
-            raw_photons, raw_time = 0, 0.0
-            for case in sample:
-                res = simulate(case.stack, [0.0], 64 * CHUNK_SIZE, 1)
-                raw_photons += res.photons
-                raw_time += res.wall_time
-            raw.append(raw_photons / raw_time)
-        report["raw_engine_photons_per_s"] = max(raw)
-
-        # a warm-up run first (this process's first run imports the output, plotting and
-        # analytic modules and loads their cached kernels), then, in each round, a tenth
-        # of the sweep and the whole sweep: the difference of the best times isolates the
-        # per-case cost from the fixed cost of a run (the first commit, the final plot)
         warm = tmp / "warm.toml"
         warm.write_text(SWEEP.format(photons=photons, n_albedo=1, n_g=n_g))
         if main([str(warm), "--out", str(tmp / "warm.h5"), "--quiet"]) != 0:
@@ -132,29 +126,44 @@ def run(
         small = tmp / "small.toml"
         small.write_text(SWEEP.format(photons=photons, n_albedo=max(1, n_albedo // 10), n_g=n_g))
         n_small = len(load_config(small).cases)
-        small_t, sweep_t = [], []
+
+        def sweep_time(cfg: Path, out_name: str, *extra: str) -> float:
+            t0 = time.perf_counter()
+            rc = main([str(cfg), "--out", str(tmp / out_name), "--quiet", *extra])
+            if rc != 0:
+                raise RuntimeError(f"the sweep {cfg.name} failed")
+            return time.perf_counter() - t0
+
+        raw, small_t, sweep_t, small_o, sweep_o = [], [], [], [], []
         for k in range(rounds):
-            for cfg, times in ((small, small_t), (sweep, sweep_t)):
-                t0 = time.perf_counter()
-                rc = main([str(cfg), "--out", str(tmp / f"{cfg.stem}{k}.h5"), "--quiet"])
-                times.append(time.perf_counter() - t0)
-                if rc != 0:
-                    raise RuntimeError(f"the sweep {cfg.name} failed")
-        small_s, sweep_s = min(small_t), min(sweep_t)
-        total = photons * len(plan.cases)
-        per_case = (sweep_s - small_s) / (len(plan.cases) - n_small)
-        raw_per_case = photons / report["raw_engine_photons_per_s"]
+            raw_photons, raw_time = 0, 0.0
+            for case in sample:
+                res = simulate(case.stack, [0.0], 64 * CHUNK_SIZE, 1)
+                raw_photons += res.photons
+                raw_time += res.wall_time
+            raw.append(raw_photons / raw_time)
+            small_t.append(sweep_time(small, f"small{k}.h5"))
+            sweep_t.append(sweep_time(sweep, f"sweep{k}.h5"))
+            small_o.append(sweep_time(small, "small0.h5", "--overwrite"))
+            sweep_o.append(sweep_time(sweep, "sweep0.h5", "--overwrite"))
         report["rounds"] = rounds
+        report["raw_engine_photons_per_s"] = max(raw)
+        report["raw_engine_photons_per_s_all_rounds"] = raw
+        raw_per_case = photons / report["raw_engine_photons_per_s"]
+        per_case = (min(sweep_t) - min(small_t)) / (len(plan.cases) - n_small)
         report["per_case_marginal_s"] = per_case
         report["per_case_raw_engine_s"] = raw_per_case
         report["per_case_over_raw"] = raw_per_case / per_case
-        report["sweep_wall_s"] = sweep_s
+        report["sweep_wall_s"] = min(sweep_t)
         report["sweep_wall_s_all_rounds"] = sweep_t
         report["small_sweep_wall_s_all_rounds"] = small_t
-        report["sweep_photons_per_s"] = total / sweep_s
+        report["sweep_photons_per_s"] = photons * len(plan.cases) / min(sweep_t)
         report["sweep_over_raw"] = (
             report["sweep_photons_per_s"] / report["raw_engine_photons_per_s"]
         )
+        per_case_o = (min(sweep_o) - min(small_o)) / (len(plan.cases) - n_small)
+        report["per_case_marginal_overwrite_s"] = per_case_o
+        report["per_case_over_raw_overwrite"] = raw_per_case / per_case_o
         report["per_case_parts_s"] = _parts(plan, photons, tmp)
     report["machine_cores"] = os.cpu_count()
     if out is not None:
@@ -242,6 +251,11 @@ def main(argv: list[str] | None = None) -> int:
         f"per case (marginal, fixed costs removed): {rep['per_case_marginal_s'] * 1e3:.2f} ms "
         f"vs {rep['per_case_raw_engine_s'] * 1e3:.2f} ms raw engine "
         f"= {rep['per_case_over_raw']:.2f} of raw"
+    )
+    print(
+        f"per case, over the last round's file (--overwrite): "
+        f"{rep['per_case_marginal_overwrite_s'] * 1e3:.2f} ms "
+        f"= {rep['per_case_over_raw_overwrite']:.2f} of raw"
     )
     parts = ", ".join(f"{k} {v * 1e3:.3f}" for k, v in rep["per_case_parts_s"].items())
     print(f"per case, the steps after the kernel (ms): {parts}")
