@@ -115,8 +115,9 @@ class InProcessExecutor:
 
         The waves run in a worker thread, one wave ahead of the caller: while the caller
         stores what one wave finished, the next one runs (the kernel releases the GIL).
-        ``finish`` (e.g. assembling the results) runs in the worker thread too, after
-        its wave, so that numba's parallel regions never run from two threads at once.
+        ``finish`` (e.g. the analytic tables of the finished cases) runs in the worker
+        thread too, after its wave: numba's parallel regions then never run from two
+        threads at once (which numba's workqueue threading layer does not allow).
         When the caller stops early (an exception, Ctrl-C), the worker stops after its
         current parallel batch.
         """
@@ -190,24 +191,27 @@ class _Ahead:
         self._thread = threading.Thread(target=self._work, name="sss-waves", daemon=True)
         self._thread.start()
 
+    def _put(self, item: tuple[bool, Any]) -> None:
+        """Hand ``item`` to the consumer; give up once it has stopped."""
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
     def _work(self) -> None:
         try:
             for x in self._items:
                 if self._stop.is_set():
                     return
-                value = self._fn(x)
-                while not self._stop.is_set():  # a put that gives up once stopped
-                    try:
-                        self._q.put((True, value), timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
+                self._put((True, self._fn(x)))
         except _StoppedError:
             return
         except BaseException as exc:  # noqa: BLE001 (handed to the consumer)
-            self._q.put((False, exc))
+            self._put((False, exc))
             return
-        self._q.put((True, _DONE))
+        self._put((True, _DONE))
 
     def __iter__(self) -> Iterator[Any]:
         while True:

@@ -102,3 +102,13 @@ def test_waves_stop_when_the_caller_stops(monkeypatch):
         for _ in InProcessExecutor(2).run_waves(_jobs(2), finish=fail):
             pass
     assert not {t for t in threading.enumerate() if t.name == "sss-waves"} - before
+
+
+def test_waves_worker_does_not_hang_when_the_caller_fails_near_the_end(monkeypatch):
+    monkeypatch.setattr(InProcessExecutor, "WAVE_CHUNKS", 3)
+    before = {t for t in threading.enumerate() if t.name == "sss-waves"}
+    jobs = _jobs(2)  # 6 chunks: two waves, then the end
+    with pytest.raises(KeyError):
+        for _ in InProcessExecutor(2).run_waves(jobs):
+            raise KeyError("the caller failed")  # while the worker hands on the rest
+    assert not {t for t in threading.enumerate() if t.name == "sss-waves"} - before
