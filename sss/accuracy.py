@@ -136,6 +136,7 @@ from .analytic import (
 )
 from .config import load_config
 from .diffusion import ModelRangeError, dipole_brdf, dipole_reflectance, dipole_slab, validity
+from .jsonvalue import jsonable
 from .stack import Layer, Stack
 
 __all__ = [
@@ -1383,23 +1384,6 @@ def format_summary(data: dict[str, Any]) -> str:
 # --------------------------------------------------------------------------------------
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.bool_, bool)):
-        return bool(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    return x
-
-
 def save_study(data: dict[str, Any], path: str | os.PathLike) -> pathlib.Path:
     """Write the study as JSON (NaN and infinity become ``null``).
 
@@ -1416,7 +1400,7 @@ def save_study(data: dict[str, Any], path: str | os.PathLike) -> pathlib.Path:
     """
     out = pathlib.Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(_jsonable(data), indent=1, allow_nan=False) + "\n")
+    out.write_text(json.dumps(jsonable(data), indent=1, allow_nan=False) + "\n")
     return out
 
 

@@ -74,6 +74,7 @@ from numpy.polynomial.legendre import leggauss
 from numpy.typing import ArrayLike, NDArray
 
 from . import mcmc as _mcmc
+from .jsonvalue import jsonable
 from .mcmc import chain_layout
 from .models import MODELS, ModelSpec
 from .result import Result
@@ -297,7 +298,7 @@ class FitResult:
             },
             "source": dict(self.source),
         }
-        return _jsonable(doc)
+        return jsonable(doc)
 
     def to_json(self, indent: int | None = 2) -> str:
         """The fit as a renderer-readable JSON document (strict JSON, no NaN).
@@ -331,26 +332,6 @@ class FitResult:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(self.to_json() + "\n", encoding="utf-8")
         return out
-
-
-def _jsonable(value: Any) -> Any:
-    """Plain JSON values: numpy scalars/arrays converted, NaN and inf as None."""
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        x = float(value)
-        return x if math.isfinite(x) else None
-    if isinstance(value, (pathlib.Path, os.PathLike)):
-        return os.fspath(value)
-    return value
 
 
 # --------------------------------------------------------------------------------------
