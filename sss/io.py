@@ -529,6 +529,25 @@ def _layout_of(result: Result) -> tuple:
     return tuple(result.ledger), getattr(result, "brdf_nee", None) is not None
 
 
+_GRID = ("theta_i", "theta_o_edges", "phi_edges")
+
+
+def _grid_of(result: Result) -> dict[str, np.ndarray]:
+    """The incident angles and bin edges of a result (degrees, float64)."""
+    return {key: np.asarray(getattr(result, key), dtype=np.float64) for key in _GRID}
+
+
+def _check_grid(index: int, grid: Mapping[str, np.ndarray], ref: Mapping[str, np.ndarray]) -> None:
+    """Refuse case ``index`` when its angles or bin edges differ from ``ref``."""
+    for key in _GRID:
+        a, b = grid[key], ref[key]
+        if a.shape != b.shape or (a.tobytes() != b.tobytes() and not np.array_equal(a, b)):
+            raise ValueError(
+                f"case {index}: {key} differs from the other cases of the file "
+                "(a results file shares theta_i, theta_o and phi bins)"
+            )
+
+
 def _batch_record(
     indices: Sequence[int],
     results: Sequence[Result],
@@ -537,22 +556,10 @@ def _batch_record(
     single_brdf: Sequence[np.ndarray | None],
     single_btdf: Sequence[np.ndarray | None],
 ) -> _Batch:
-    """Flatten :class:`Result` objects of one layout (:func:`_layout_of`) into columns."""
+    """Flatten :class:`Result` objects of one layout (:func:`_layout_of`) and one grid
+    (:func:`_check_grid`) into columns."""
     first = results[0]
-    grid = {
-        "theta_i": np.asarray(first.theta_i, dtype=np.float64),
-        "theta_o_edges": np.asarray(first.theta_o_edges, dtype=np.float64),
-        "phi_edges": np.asarray(first.phi_edges, dtype=np.float64),
-    }
-    refs = {key: ref.tobytes() for key, ref in grid.items()}
-    for idx, res in zip(indices[1:], results[1:], strict=True):
-        for key, ref in refs.items():
-            val = np.asarray(getattr(res, key), dtype=np.float64)
-            if val.shape != grid[key].shape or val.tobytes() != ref:
-                raise ValueError(
-                    f"case {idx}: {key} differs from the other cases of the file "
-                    "(a results file shares theta_i, theta_o and phi bins)"
-                )
+    grid = _grid_of(first)
     t, o, p = grid["theta_i"].size, grid["theta_o_edges"].size - 1, grid["phi_edges"].size - 1
     k = int(np.shape(first.brdf_order)[0])
     n_layers = len(first.stack)
@@ -1298,17 +1305,12 @@ class ResultWriter:
 
     def _check_shape(self, batch: _Batch) -> None:
         """Refuse cases whose angles, bins, orders, layers or parameter kinds do not fit
-        the file (or, before the first commit, the other cases of ``batch``)."""
+        the file (the cases of one commit are checked against each other before)."""
         k = batch.cols["brdf_order"].shape[1]
         n_layers = batch.cols["n"].shape[1]
         index = batch.cases[0]
         if self._grid is not None:
-            for key in ("theta_i", "theta_o_edges", "phi_edges"):
-                if not np.array_equal(batch.grid[key], self._grid[key]):
-                    raise ValueError(
-                        f"case {index}: {key} differs from the other cases of the file "
-                        "(a results file shares theta_i, theta_o and phi bins)"
-                    )
+            _check_grid(index, batch.grid, self._grid)
             if k != self._k or n_layers != self._n_layers:
                 raise ValueError(
                     f"case {index}: max_order {k} and {n_layers} layers differ from the "
@@ -1579,6 +1581,9 @@ class ResultWriter:
                 raise ValueError(f"case {index} is already stored in {self.path}")
         if len(set(indices)) != c:
             raise ValueError(f"commit_many: case indices repeat in {indices}")
+        grid = _grid_of(results[0])
+        for index, res in zip(indices[1:], results[1:], strict=True):
+            _check_grid(index, _grid_of(res), grid)
         # runs of cases that store the same variables, one record each
         batches = []
         k0 = 0
@@ -1590,13 +1595,6 @@ class ResultWriter:
             sl = slice(k0, k1)
             batch = _batch_record(indices[sl], results[sl], *(x[sl] for x in extra))
             self._check_shape(batch)
-            if batches and any(
-                not np.array_equal(batch.grid[key], batches[0].grid[key]) for key in batch.grid
-            ):
-                raise ValueError(
-                    f"case {batch.cases[0]}: theta_i or the bins differ from case "
-                    f"{batches[0].cases[0]} (a results file shares theta_i, theta_o and phi bins)"
-                )
             batches.append(batch)
             k0 = k1
         parts = [_encode_batch(b) for b in batches]
