@@ -151,8 +151,11 @@ def scatter(st, ux: float, uy: float, uz: float, g: float):
     The polar cosine ``ct`` comes from :func:`sss.phase.hg_sample`, the azimuth ``psi``
     is uniform (its cosine and sine from :func:`_cos_sin_psi`), and the direction is
     rotated about the old one with the formulae of MCML's ``Spin`` (near the poles the
-    old direction is taken as the z axis), their two divisions by ``sqrt(1 - uz^2)`` and
-    the sine of the polar angle merged into one factor ``f = sqrt((1 - ct^2) / (1 - uz^2))``.
+    old direction is taken as the z axis): with ``sin_t = sqrt(1 - ct^2)`` and
+    ``sw = sqrt(1 - uz^2)``, the new ``uz`` is ``uz ct - sin_t cos(psi) sw`` and the
+    tangential parts carry ``f = sin_t / sw``. The new ``uz`` needs only ``sw`` of the
+    old one (one square root, no division, on the chain of dependent operations from
+    one scattering to the next); the division for ``f`` runs beside it.
     """
     xi, st = uniform(st)
     ct = hg_sample(xi, g)
@@ -162,11 +165,12 @@ def scatter(st, ux: float, uy: float, uz: float, g: float):
     if abs(uz) > 0.99999:
         sin_t = np.sqrt(st2)
         return sin_t * cp, sin_t * sp, (ct if uz > 0.0 else -ct), st
-    w = 1.0 - uz * uz
-    f = np.sqrt(st2 / w)
+    sin_t = np.sqrt(st2)
+    sw = np.sqrt(1.0 - uz * uz)
+    f = sin_t / sw
     nux = f * (ux * uz * cp - uy * sp) + ux * ct
     nuy = f * (uy * uz * cp + ux * sp) + uy * ct
-    nuz = uz * ct - f * cp * w
+    nuz = uz * ct - (sin_t * cp) * sw
     return nux, nuy, nuz, st
 
 
