@@ -84,7 +84,7 @@ def fresnel_crossing(cos_i: float, n1: float, n2: float) -> tuple[float, float]:
     return 0.5 * (r_s * r_s + r_p * r_p), cos_t
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", inline="always", fastmath={"contract"})
 def fresnel_fraction(cos_i: float, eta: float) -> tuple[float, float, float]:
     """The unpolarized reflectance as a fraction, for a test without division (kernel).
 

@@ -129,7 +129,7 @@ _C2, _C4, _C6 = (-1.0 / 2.0, 1.0 / 24.0, -1.0 / 720.0)
 _C8, _C10 = (1.0 / 40320.0, -1.0 / 3628800.0)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", inline="always", fastmath={"contract"})
 def _cos_sin_psi(u: float) -> tuple[float, float]:
     """``(cos psi, sin psi)`` of ``psi = 2 pi u - pi`` for ``u`` in [0, 1)."""
     v = u * _SECTORS
@@ -143,7 +143,7 @@ def _cos_sin_psi(u: float) -> tuple[float, float]:
     return ck * cs - sk * sn, sk * cs + ck * sn
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", inline="always", fastmath={"contract"})
 def scatter(st, ux: float, uy: float, uz: float, g: float):
     """New direction and random state ``(ux, uy, uz, st)`` after a Henyey-Greenstein
     scattering event (2 random draws from the state tuple ``st``, :mod:`sss.rng`).
@@ -174,7 +174,7 @@ def scatter(st, ux: float, uy: float, uz: float, g: float):
     return nux, nuy, nuz, st
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def walk_chunk(
     tau,
     albedo,
@@ -496,7 +496,7 @@ def add_slots(tab, order, scalars, absorbed, nee_tab, nee_order, s_tab, s_order,
         _add_into(nee_order, s_nee_order[k])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _floor_chunk(n_interactions, g, seed, stream_id):
     """``n_interactions`` free paths and scatterings of one packet (no boundaries, no
     tallies). All three direction cosines feed the result, so the compiler cannot drop

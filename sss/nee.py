@@ -37,7 +37,7 @@ __all__ = ["nee_event", "F_M", "F_S", "F_A", "F_T_UP", "F_TD_UP", "F_R_UP", "F_R
 F_M, F_S, F_A, F_T_UP, F_TD_UP, F_R_UP, F_R_DN, F_T_DN, F_TD_DN, F_FACTOR = range(10)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def nee_event(
     esc, bottom, cos_phi, sin_phi, layer, z, tau_k, ux, uy, uz, g, weight, direct,
     buf, order_out, ko, single_out,

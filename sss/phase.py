@@ -69,7 +69,7 @@ def hg_density(cos_t, g):
     return (1.0 - g * g) * _INV_4PI / (t * np.sqrt(t))  # t^1.5 without a pow() call
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def hg_sample(xi: float, g: float) -> float:
     """Cosine of a Henyey-Greenstein scattering angle from a uniform number ``xi``.
 
