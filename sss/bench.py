@@ -26,6 +26,15 @@ alternate so that a slow spell hits both):
   :func:`sss.kernel.run_block`, so both are compiled the same way; its 1-thread rate
   comes from one numba thread, like the engine's.
 
+MCML. ``--mcml PATH`` also times the original C MCML 1.2.2 (an executable the user
+builds; :mod:`sss.mcml` writes its input files) on the same four cases, on one core and
+in the same rounds as the engine, by the CPU time of the MCML process. MCML does not
+count its interactions, so its interactions/s are its photons/s times the engine's
+interactions per photon on the same case (the same physics and roulette, so the same
+expected count); the "x MCML" column is then the measured ratio. MCML's totals are
+saved beside sss's, with a z-score as a check that the two ran the same case. Without
+``--mcml`` the ratio is to ``MCML_PER_CORE``, a figure quoted for this class of machine.
+
 The figures are printed and saved to ``results/bench.json``.
 """
 
@@ -37,6 +46,7 @@ import math
 import os
 import platform
 import sys
+import tempfile
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -46,6 +56,7 @@ import numpy as np
 
 from .engine import simulate
 from .kernel import CHUNK_SIZE, floor_kernel
+from .mcml import run_mcml
 from .stack import Layer, Stack
 
 CASES = {
@@ -60,8 +71,12 @@ CASES = {
 #: understate the parallel speedup).
 PHOTONS = 64 * CHUNK_SIZE
 
-#: Original C MCML 1.2.2 per core on this class of machine (issue text): 1.1-1.8e7/s.
+#: Original C MCML 1.2.2 interactions/s per core quoted for this class of machine
+#: (1.1-1.8e7/s); the reference when no MCML executable is given (``--mcml``).
 MCML_PER_CORE = 1.2e7
+
+#: Interactions per timed MCML run (photons = this / the case's interactions per photon).
+MCML_INTERACTIONS = 4_000_000
 
 #: Floor work per timed run: chunks of ``FLOOR_PER_CHUNK`` interactions, per thread.
 FLOOR_CHUNKS_PER_THREAD = 4
@@ -86,8 +101,49 @@ def _timed(clock, fn):
 
 def _engine(stack, photons: int, threads: int) -> int:
     """One engine run; returns its interaction count."""
-    res = simulate(stack, [0.0], photons, seed=1, threads=threads)
-    return int(res.interactions.sum())
+    return int(_engine_run(stack, photons, threads).interactions.sum())
+
+
+def _engine_run(stack, photons: int, threads: int):
+    return simulate(stack, [0.0], photons, seed=1, threads=threads)
+
+
+def _totals(res) -> dict[str, float]:
+    """sss's totals at normal incidence in MCML's grouping, with standard errors.
+
+    MCML's diffuse reflectance is all that leaves the top but the specular part, so it
+    is sss's ``R_direct + R_diffuse``; the error is ``R_diffuse``'s (``R_direct``, light
+    returned unscattered by an inner interface, is small and has none in the result).
+    The transmittance's error is that of its two parts in quadrature (an upper bound:
+    the parts of one photon exclude each other).
+    """
+    return {
+        "R_specular": float(res.R_specular[0]),
+        "R_diffuse": float(res.R_direct[0] + res.R_diffuse[0]),
+        "R_diffuse_stderr": float(res.R_diffuse_stderr[0]),
+        "T_total": float(res.T_direct[0] + res.T_diffuse[0]),
+        "T_total_stderr": float(math.hypot(res.T_direct_stderr[0], res.T_diffuse_stderr[0])),
+    }
+
+
+def _mcml_summary(best_cpu: float, photons: int, per_photon: float, mine: dict, ref: dict):
+    """MCML's figures of one case, and the z-scores of its totals against sss's: the
+    standard error of MCML's estimate is taken as sss's scaled to MCML's photon count."""
+    rate = photons / best_cpu
+    out = {
+        "photons_per_run": photons,
+        "photons_per_s": rate,
+        "interactions_per_s": rate * per_photon,
+        "totals": ref,
+        "sss_totals": mine,
+    }
+    z = {}
+    for key, se_key in (("R_diffuse", "R_diffuse_stderr"), ("T_total", "T_total_stderr")):
+        se = mine[se_key] * math.sqrt(1.0 + mine["photons"] / photons)
+        if se > 0.0:
+            z[key] = (ref[key] - mine[key]) / se
+    out["z"] = z
+    return out
 
 
 def _floor(g: float, threads: int) -> int:
@@ -109,18 +165,35 @@ def _rounds(repeats: int, min_seconds: float):
 
 
 def measure_case(
-    stack: Stack, photons: int, repeats: int, cores: int, min_seconds: float = 1.0
+    stack: Stack,
+    photons: int,
+    repeats: int,
+    cores: int,
+    min_seconds: float = 1.0,
+    mcml: str | os.PathLike | None = None,
 ) -> dict:
-    """Figures of one case (see the module docstring for how they are measured)."""
+    """Figures of one case (see the module docstring for how they are measured).
+
+    With ``mcml`` (the path of an MCML 1.2.2 executable) MCML runs in the 1-thread
+    rounds too, and the ratio to MCML is measured.
+    """
     g = stack.layers[0].g
-    cpu = {"engine": math.inf, "floor": math.inf}
+    cpu = {"engine": math.inf, "floor": math.inf, "mcml": math.inf}
     wall = {"engine_1": math.inf, "engine_all": math.inf, "floor_all": math.inf}
     inter = floor_work = floor_work_all = 0
-    for _ in _rounds(repeats, min_seconds):  # 1 thread, CPU time, engine and floor alternating
-        t, inter = _timed(time.process_time, lambda: _engine(stack, photons, 1))
-        cpu["engine"] = min(cpu["engine"], t)
-        t, floor_work = _timed(time.process_time, lambda: _floor(g, 1))
-        cpu["floor"] = min(cpu["floor"], t)
+    ref = None
+    with tempfile.TemporaryDirectory(prefix="sss-mcml-") as work:
+        # 1 thread, CPU time: engine, floor (and MCML) alternating
+        for _ in _rounds(repeats, min_seconds):
+            t, res = _timed(time.process_time, lambda: _engine_run(stack, photons, 1))
+            inter = int(res.interactions.sum())
+            cpu["engine"] = min(cpu["engine"], t)
+            t, floor_work = _timed(time.process_time, lambda: _floor(g, 1))
+            cpu["floor"] = min(cpu["floor"], t)
+            if mcml is not None:
+                n_mcml = max(1000, round(MCML_INTERACTIONS * photons / max(inter, 1)))
+                ref = run_mcml(mcml, stack, n_mcml, work)
+                cpu["mcml"] = min(cpu["mcml"], ref.cpu_seconds)
     for _ in _rounds(repeats, min_seconds):  # wall time, 1 thread and all cores alternating
         t, _ = _timed(time.perf_counter, lambda: _engine(stack, photons, 1))
         wall["engine_1"] = min(wall["engine_1"], t)
@@ -130,7 +203,7 @@ def measure_case(
         wall["floor_all"] = min(wall["floor_all"], t)
     one = inter / cpu["engine"]
     floor1 = floor_work / cpu["floor"]
-    return {
+    figures = {
         "1_thread": {
             "photons_per_s": photons / cpu["engine"],
             "interactions_per_s": one,
@@ -145,8 +218,18 @@ def measure_case(
         "floor_all_cores_interactions_per_s": floor_work_all / wall["floor_all"],
         "engine_over_floor_1_thread": one / floor1,
         "speedup_all_cores": wall["engine_1"] / wall["engine_all"],
-        "per_core_over_mcml": one / MCML_PER_CORE,
+        "per_core_over_mcml_quoted": one / MCML_PER_CORE,
     }
+    if ref is not None:
+        mine = _totals(res) | {"photons": photons}
+        m = _mcml_summary(cpu["mcml"], ref.photons, inter / photons, mine, ref.totals)
+        figures["mcml"] = m
+        figures["per_core_over_mcml"] = one / m["interactions_per_s"]
+        figures["mcml_reference"] = "measured (--mcml), same rounds"
+    else:
+        figures["per_core_over_mcml"] = figures["per_core_over_mcml_quoted"]
+        figures["mcml_reference"] = f"quoted figure, {MCML_PER_CORE:.2g} interactions/s"
+    return figures
 
 
 def run(
@@ -154,8 +237,12 @@ def run(
     repeats: int = 5,
     out: Path | None = None,
     min_seconds: float = 1.0,
+    mcml: str | os.PathLike | None = None,
 ) -> dict:
-    """Measure every case; return the figures (and write them to ``out`` as JSON)."""
+    """Measure every case; return the figures (and write them to ``out`` as JSON).
+
+    ``mcml``: path of an MCML 1.2.2 executable to time on the same cases (optional).
+    """
     cores = numba.config.NUMBA_NUM_THREADS
     # compile (or load from cache) and start the thread pool before timing
     for threads in (1, cores):
@@ -184,8 +271,14 @@ def run(
         },
         "cases": {},
     }
+    if mcml is not None:
+        report["timing"]["mcml"] = (
+            f"{Path(mcml).name}: CPU time of the MCML process (user + system), best of the "
+            f"1-thread rounds; {MCML_INTERACTIONS:.0e} interactions per run; interactions/s "
+            "= photons/s x the engine's interactions per photon"
+        )
     for name, stack in CASES.items():
-        report["cases"][name] = measure_case(stack, photons, repeats, cores, min_seconds)
+        report["cases"][name] = measure_case(stack, photons, repeats, cores, min_seconds, mcml)
     best = math.inf
     for _ in _rounds(repeats, min_seconds):
         t, work = _timed(time.perf_counter, lambda: _floor(0.75, cores))
@@ -211,6 +304,12 @@ def main(argv: list[str] | None = None) -> int:
         help="keep repeating each measurement for at least this long (best of all runs)",
     )
     p.add_argument("--out", type=Path, default=Path("results/bench.json"), help="JSON output")
+    p.add_argument(
+        "--mcml",
+        type=Path,
+        default=None,
+        help="an MCML 1.2.2 executable to time on the same cases (measured x MCML)",
+    )
     args = p.parse_args(argv)
     if args.photons < 1000:
         p.error(f"--photons = {args.photons} outside allowed range >= 1000")
@@ -218,7 +317,13 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--repeats = {args.repeats} outside allowed range >= 1")
     if not args.min_seconds >= 0.0:
         p.error(f"--min-seconds = {args.min_seconds} outside allowed range >= 0")
-    rep = run(args.photons, args.repeats, args.out, args.min_seconds)
+    if args.mcml is not None and not (args.mcml.is_file() and os.access(args.mcml, os.X_OK)):
+        p.error(f"--mcml = {args.mcml}: not an executable file")
+    try:
+        rep = run(args.photons, args.repeats, args.out, args.min_seconds, args.mcml)
+    except RuntimeError as exc:  # MCML failed
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     print(f"cores: {rep['machine']['cores']}  photons per run: {args.photons}")
     hdr = (
         f"{'case':4s} {'inter/photon':>12s} {'1-thr inter/s':>14s} {'all inter/s':>12s} "
@@ -234,6 +339,24 @@ def main(argv: list[str] | None = None) -> int:
             f"{e['engine_over_floor_1_thread']:9.2f} {e['per_core_over_mcml']:7.2f}"
         )
     print(f"floor on all cores: {rep['floor_all_cores_interactions_per_s']:.3e} interactions/s")
+    if args.mcml is None:
+        print(f"(x MCML: against the quoted {MCML_PER_CORE:.2g} interactions/s per core; "
+              "--mcml PATH measures it)")  # fmt: skip
+    else:
+        print(f"MCML ({args.mcml}), 1 core, CPU time:")
+        cols = ("Rd MCML", "Rd sss", "z", "Tt MCML", "Tt sss", "z")
+        widths = (8, 8, 5, 8, 8, 5)
+        head = " ".join(f"{c:>{w}s}" for c, w in zip(cols, widths, strict=True))
+        print(f"{'case':4s} {'photons/s':>10s} {'inter/s':>10s} {'x MCML':>7s} {head}")
+        for name, e in rep["cases"].items():
+            m = e["mcml"]
+            ref, mine, z = m["totals"], m["sss_totals"], m["z"]
+            print(
+                f"{name:4s} {m['photons_per_s']:10.3e} {m['interactions_per_s']:10.3e} "
+                f"{e['per_core_over_mcml']:7.2f} {ref['R_diffuse']:8.5f} "
+                f"{mine['R_diffuse']:8.5f} {z.get('R_diffuse', math.nan):5.1f} "
+                f"{ref['T_total']:8.5f} {mine['T_total']:8.5f} {z.get('T_total', math.nan):5.1f}"
+            )
     print(
         f"(1-thread figures and eng/floor: CPU time; all cores and speedup: wall time; "
         f"best of >= {args.repeats} runs and >= {args.min_seconds:g} s, interleaved)"
