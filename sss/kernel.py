@@ -6,6 +6,11 @@ a fixed list of chunks run in parallel (``prange``) into per-chunk tally slots; 
 caller reduces the slots in chunk order. Results are therefore bit-identical for any
 thread count.
 
+The hot path is compiled with ``fastmath={"contract"}``: the compiler may fuse a multiply
+and an add into one FMA instruction (one rounding instead of two), and nothing else of
+fast-math (no reassociation, no assumptions about NaN or infinity). The same machine gives
+the same bits; CPUs with and without FMA may differ in the last bits.
+
 Coordinates. The walk tracks, per packet, its layer, its optical depth ``d`` below the
 top of that layer (0..tau), and its direction ``(ux, uy, uz)`` with ``uz`` the cosine
 from the *downward* normal (``uz > 0`` goes deeper). The incident light comes from
