@@ -326,6 +326,8 @@ def run_many(
     last = {}
     for pos, (i, _, _) in enumerate(chunks):
         last[i] = pos
+    # without the argument the kernel is compiled with nee=False fixed (no estimator code)
+    nee = {"nee": True} if first.nee else {}
     old_threads = numba.get_num_threads()
     old_chunksize = numba.set_parallel_chunksize(PARALLEL_CHUNKSIZE)
     try:
@@ -344,8 +346,8 @@ def run_many(
             slots = first.empty_tally(nb)
             kernel.run_block(
                 tau, albedo, g, n, b_scene, b_cos, b_phot, b_seed, b_stream, first.max_order,
-                first.max_interactions, *slots[:4], first.nee, esc_top, esc_bottom,
-                first.cos_phi, first.sin_phi, *slots[4:],
+                first.max_interactions, *slots[:4], esc_top, esc_bottom,
+                first.cos_phi, first.sin_phi, *slots[4:], **nee,
             )  # fmt: skip
             k0 = 0
             while k0 < nb:  # runs of chunks of one group, added in chunk order

@@ -257,6 +257,9 @@ def walk_chunk(
     n_theta = tab.shape[0]
     n_phi = tab.shape[1]
     cos_t, cos_p, sin_p, guess_t, guess_p = _bin_tables(n_theta, n_phi)
+    n_cells = n_theta * n_phi
+    tab_flat = tab.reshape(tab.size)  # views of the slots (O, P, 8), (2, K, O, P), C order
+    order_flat = order.reshape(order.size)
     cells_t = float(_CELLS * n_theta)  # guess-table cells per unit of exit cosine
     cells_p = 0.5 * _CELLS * n_phi  # per unit of 1 - ux / (|ux| + |uy|)
     gain = 0.0
@@ -359,28 +362,35 @@ def walk_chunk(
                     scalars[k + 1] += ww
                     break
                 # Exit bins (see _bin_tables; written out here: a helper taking the
-                # tables would cost reference counting on every exit).
+                # tables would cost reference counting on every exit). The indices are
+                # unsigned, and the tallies flat views, so that no access carries the
+                # code for negative indices.
                 c = min(c_out, 1.0)
-                it = guess_t[int(c * cells_t)]
-                while it < n_theta - 1 and c <= cos_t[it + 1]:
+                it = guess_t[np.uint64(c * cells_t)]
+                while it < n_theta - 1 and c <= cos_t[np.uint64(it + 1)]:
                     it += 1
-                while it > 0 and c > cos_t[it]:
+                while it > 0 and c > cos_t[np.uint64(it)]:
                     it -= 1
                 a = abs(uy)
                 den = abs(ux) + a
                 ip = 0  # along the normal: no azimuth
                 if den > 0.0:
-                    ip = guess_p[int((1.0 - ux / den) * cells_p)]
-                    while ip < n_phi - 1 and cos_p[ip + 1] * a - sin_p[ip + 1] * ux >= 0.0:
+                    ip = guess_p[np.uint64((1.0 - ux / den) * cells_p)]
+                    while ip < n_phi - 1 and (
+                        cos_p[np.uint64(ip + 1)] * a - sin_p[np.uint64(ip + 1)] * ux >= 0.0
+                    ):
                         ip += 1
-                    while ip > 0 and cos_p[ip] * a - sin_p[ip] * ux < 0.0:
+                    while ip > 0 and cos_p[np.uint64(ip)] * a - sin_p[np.uint64(ip)] * ux < 0.0:
                         ip -= 1
-                tab[it, ip, 2 * side] += w
-                tab[it, ip, 2 * side + 1] += ww
-                order[side, min(steps, max_order) - 1, it, ip] += w
+                cell = it * n_phi + ip
+                j = np.uint64(8 * cell + 2 * side)
+                tab_flat[j] += w
+                tab_flat[j + np.uint64(1)] += ww
+                ko = min(steps, max_order) - 1
+                order_flat[np.uint64((side * max_order + ko) * n_cells + cell)] += w
                 if steps == 1 and not reflected:  # direct single scatter
-                    tab[it, ip, 4 + 2 * side] += w
-                    tab[it, ip, 5 + 2 * side] += ww
+                    tab_flat[j + np.uint64(4)] += w
+                    tab_flat[j + np.uint64(5)] += ww
                 k = S_R_DIFFUSE if side == 0 else S_T_DIFFUSE
                 scalars[k] += w
                 scalars[k + 1] += ww
@@ -428,13 +438,13 @@ def run_block(
     order,
     scalars,
     absorbed,
-    nee,
     esc_top,
     esc_bottom,
     cos_phi,
     sin_phi,
     nee_tab,
     nee_order,
+    nee=False,
 ):
     """Run a block of chunks in parallel, one tally slot per chunk.
 
@@ -445,6 +455,11 @@ def run_block(
     arrays have the block size as their first axis; each chunk's slots are zeroed here,
     just before its walk, so they need not be initialized (and are in the cache when the
     walk writes them).
+
+    ``nee`` (last, keyword): also score the next-event estimator. Left out, it is the
+    constant False of a separate compilation (numba compiles an omitted argument as its
+    default), whose walk has no estimator code at all (about 2% faster on shallow scenes),
+    and compiled only when first used, like the estimator's.
     """
     for b in prange(task_cos_i.shape[0]):
         k = task_scene[b]
