@@ -45,7 +45,7 @@ __all__ = [
 ]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def refracted_cos(cos_i: float, n1: float, n2: float) -> float:
     """Cosine of the refracted direction (Snell), or -1.0 under total internal reflection.
 
@@ -68,7 +68,7 @@ def refracted_cos(cos_i: float, n1: float, n2: float) -> float:
     return np.sqrt(1.0 - sin2_t)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def fresnel_crossing(cos_i: float, n1: float, n2: float) -> tuple[float, float]:
     """Unpolarized reflectance and refracted cosine in one evaluation (kernel helper).
 
@@ -115,7 +115,7 @@ def fresnel_fraction(cos_i: float, eta: float) -> tuple[float, float, float]:
     return a * a * d2 + c * c * b2, den, cos_t
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def _amplitudes(cos_i: float, cos_t: float, n1: float, n2: float) -> tuple[float, float]:
     """Fresnel amplitude ratios ``(r_s, r_p)`` for a transmitted cosine ``cos_t >= 0``."""
     a = n1 * cos_i
@@ -127,7 +127,7 @@ def _amplitudes(cos_i: float, cos_t: float, n1: float, n2: float) -> tuple[float
     return (a - b) / (a + b), (c - d) / (c + d)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def fresnel_sp(cos_i: float, n1: float, n2: float) -> tuple[float, float]:
     """s- and p-polarized power reflectances ``(R_s, R_p)`` in the stable cosine form.
 
@@ -150,7 +150,7 @@ def fresnel_sp(cos_i: float, n1: float, n2: float) -> tuple[float, float]:
     return r_s * r_s, r_p * r_p
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def fresnel_reflectance(cos_i: float, n1: float, n2: float) -> float:
     """Unpolarized power reflectance ``F = (R_s + R_p) / 2`` (dimensionless, 0..1).
 
@@ -172,19 +172,19 @@ def fresnel_reflectance(cos_i: float, n1: float, n2: float) -> float:
     return 0.5 * (r_s + r_p)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def _reflectance_loop(cos_i, n1, n2, out):
     for k in range(cos_i.size):
         out[k] = fresnel_reflectance(cos_i[k], n1[k], n2[k])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def _reflectance_sp_loop(cos_i, n1, n2, out_s, out_p):
     for k in range(cos_i.size):
         out_s[k], out_p[k] = fresnel_sp(cos_i[k], n1[k], n2[k])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def _refracted_cos_loop(cos_i, n1, n2, out):
     for k in range(cos_i.size):
         out[k] = refracted_cos(cos_i[k], n1[k], n2[k])

@@ -9,7 +9,11 @@ thread count.
 The hot path is compiled with ``fastmath={"contract"}``: the compiler may fuse a multiply
 and an add into one FMA instruction (one rounding instead of two), and nothing else of
 fast-math (no reassociation, no assumptions about NaN or infinity). The same machine gives
-the same bits; CPUs with and without FMA may differ in the last bits.
+the same bits; CPUs with and without FMA may differ in the last bits. numba passes a
+caller's fast-math flags on to the functions it compiles for it, so the functions the
+kernel shares with other modules (Fresnel, Henyey-Greenstein density, random streams)
+say ``fastmath=False``: otherwise their compiled (and cached) code, and so the analytic
+tables, would depend on which caller compiled them first.
 
 Coordinates. The walk tracks, per packet, its layer, its optical depth ``d`` below the
 top of that layer (0..tau), and its direction ``(ux, uy, uz)`` with ``uz`` the cosine
@@ -87,7 +91,7 @@ _CELLS = 8
 _HALF_PI = 0.5 * np.pi
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def _bin_tables(n_theta: int, n_phi: int):
     """Bin edges and guess tables for the exit bins of :func:`walk_chunk`.
 

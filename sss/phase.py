@@ -49,7 +49,7 @@ __all__ = ["hg_density", "hg_sample", "hg_sample_array"]
 _INV_4PI = 1.0 / (4.0 * np.pi)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def hg_density(cos_t, g):
     """Henyey-Greenstein density in 1/sr.
 
@@ -100,7 +100,7 @@ def hg_sample(xi: float, g: float) -> float:
     return min(1.0, max(-1.0, c))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def _sample_loop(xi, g, out):
     for k in range(xi.size):
         out[k] = hg_sample(xi[k], g)

@@ -58,7 +58,7 @@ _S19 = np.uint64(19)
 _TO_DOUBLE = 1.0 / 4503599627370496.0  # 2^-52
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def splitmix64(x: np.uint64) -> np.uint64:
     """SplitMix64 finalizer of ``x + golden`` (one output of the SplitMix64 generator)."""
     z = x + _GOLDEN
@@ -67,7 +67,7 @@ def splitmix64(x: np.uint64) -> np.uint64:
     return z ^ (z >> _S31)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def stream_state(seed: int, stream_id: int) -> np.ndarray:
     """Initial xoshiro256+ state of stream ``stream_id`` under ``seed``.
 
@@ -82,7 +82,7 @@ def stream_state(seed: int, stream_id: int) -> np.ndarray:
     return state
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=False)
 def stream_tuple(seed: int, stream_id: int):
     """The state of :func:`stream_state` as a tuple of four ``uint64`` words."""
     state = stream_state(seed, stream_id)
