@@ -98,6 +98,10 @@ def _bin_tables(n_theta: int, n_phi: int):
     Returns ``(cos_t, cos_p, sin_p, guess_t, guess_p)``: the cosines of the polar edges,
     the cosines and sines of the azimuth edges, and the bin at the upper end in ``c``
     (the lower end in azimuth) of each table cell, i.e. the smallest bin of the cell.
+    The last edges are sentinels that no exit reaches (``cos_t[O] = -1``,
+    ``cos_p[P] = -inf``, ``sin_p[P] = 0``), and the first ones (``cos_t[0] = 1``,
+    ``cos_p[0] = 1``, ``sin_p[0] = 0``) no exit passes, so the correction loops of the
+    walk need no test of the bin index.
     """
     cos_t = np.cos(np.arange(n_theta + 1) * (_HALF_PI / n_theta))
     ap = np.arange(n_phi + 1) * (np.pi / n_phi)
@@ -119,6 +123,9 @@ def _bin_tables(n_theta: int, n_phi: int):
         while k < n_phi - 1 and cos_p[k + 1] * (1.0 - abs(p)) - sin_p[k + 1] * p >= 0.0:
             k += 1
         guess_p[j] = k
+    cos_t[n_theta] = -1.0  # below every exit cosine (>= 0)
+    cos_p[n_phi] = -np.inf  # -inf * |uy| - 0 * ux is -inf or NaN: never >= 0
+    sin_p[n_phi] = 0.0
     return cos_t, cos_p, sin_p, guess_t, guess_p
 
 
@@ -371,20 +378,18 @@ def walk_chunk(
                 # code for negative indices.
                 c = min(c_out, 1.0)
                 it = guess_t[np.uint64(c * cells_t)]
-                while it < n_theta - 1 and c <= cos_t[np.uint64(it + 1)]:
+                while c <= cos_t[np.uint64(it + 1)]:  # sentinels bound both loops
                     it += 1
-                while it > 0 and c > cos_t[np.uint64(it)]:
+                while c > cos_t[np.uint64(it)]:
                     it -= 1
                 a = abs(uy)
                 den = abs(ux) + a
                 ip = 0  # along the normal: no azimuth
                 if den > 0.0:
                     ip = guess_p[np.uint64((1.0 - ux / den) * cells_p)]
-                    while ip < n_phi - 1 and (
-                        cos_p[np.uint64(ip + 1)] * a - sin_p[np.uint64(ip + 1)] * ux >= 0.0
-                    ):
+                    while cos_p[np.uint64(ip + 1)] * a - sin_p[np.uint64(ip + 1)] * ux >= 0.0:
                         ip += 1
-                    while ip > 0 and cos_p[np.uint64(ip)] * a - sin_p[np.uint64(ip)] * ux < 0.0:
+                    while cos_p[np.uint64(ip)] * a - sin_p[np.uint64(ip)] * ux < 0.0:
                         ip -= 1
                 cell = it * n_phi + ip
                 j = np.uint64(8 * cell + 2 * side)
@@ -425,7 +430,7 @@ def walk_chunk(
     scalars[S_INTERACTIONS] += interactions
 
 
-@njit(parallel=True, cache=True, error_model="numpy", nogil=True)
+@njit(parallel=True, cache=True, error_model="numpy", nogil=True, fastmath=False)
 def run_block(
     tau,
     albedo,
@@ -506,7 +511,7 @@ def _add_into(acc, part):
         a[i] += b[i]
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@njit(cache=True, error_model="numpy", nogil=True, fastmath=False)
 def add_slots(tab, order, scalars, absorbed, nee_tab, nee_order, s_tab, s_order, s_scalars,
               s_absorbed, s_nee_tab, s_nee_order, k0, k1):  # fmt: skip
     """Add the chunk slots ``k0 .. k1 - 1`` of a block, one after the other, into one
@@ -537,7 +542,7 @@ def _floor_chunk(n_interactions, g, seed, stream_id):
     return acc + ux + uy
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+@njit(parallel=True, cache=True, error_model="numpy", fastmath=False)
 def floor_kernel(n_chunks, interactions_per_chunk, g, seed):
     """The irreducible work of interactions only: random draws, free path, HG sample,
     azimuth and rotation.

@@ -113,3 +113,24 @@ def test_ziggurat_exponentials_follow_the_exponential_distribution():
     counts, _ = np.histogram(x, edges)
     chi2 = np.sum((counts - n / 200) ** 2 / (n / 200))
     assert stats.chi2.sf(chi2, 199) > 1e-4
+
+
+def test_shared_kernels_state_their_fast_math():
+    """numba compiles a function called from a fast-math caller with the caller's flags
+    unless the function sets its own. The kernel compiles with ``contract``; every
+    compiled function of the modules it shares with the analytic code must therefore say
+    which flags it takes, or its cached code (and the analytic tables) would depend on
+    which caller compiled it first."""
+    from numba.core.registry import CPUDispatcher
+
+    from sss import fresnel, kernel, nee, phase, rng
+
+    missing = []
+    for mod in (fresnel, phase, rng, nee, kernel):
+        for name in dir(mod):
+            fn = getattr(mod, name)
+            if isinstance(fn, CPUDispatcher) and fn.__module__ == mod.__name__:
+                opts = fn.targetoptions  # inlined ones compile with their caller's flags
+                if "fastmath" not in opts and opts.get("inline") != "always":
+                    missing.append(f"{mod.__name__}.{name}")
+    assert not missing, missing
