@@ -177,11 +177,9 @@ def scatter(st, ux: float, uy: float, uz: float, g: float):
     ct = hg_sample(xi, g)
     xi, st = uniform(st)
     cp, sp = _cos_sin_psi(xi)
-    st2 = max(0.0, 1.0 - ct * ct)
+    sin_t = np.sqrt(max(0.0, 1.0 - ct * ct))
     if abs(uz) > 0.99999:
-        sin_t = np.sqrt(st2)
         return sin_t * cp, sin_t * sp, (ct if uz > 0.0 else -ct), st
-    sin_t = np.sqrt(st2)
     sw = np.sqrt(1.0 - uz * uz)
     f = sin_t / sw
     nux = f * (ux * uz * cp - uy * sp) + ux * ct
