@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 import os
-import resource
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
@@ -156,6 +155,8 @@ def run_mcml(
         If MCML fails or writes no readable output; the message has MCML's exit status
         and the end of its error output.
     """
+    import resource  # Unix only; MCML's CPU time is that of the child process
+
     work = Path(workdir)
     mci = work / "sss_ref.mci"
     mco = work / "sss_ref.mco"
