@@ -625,7 +625,7 @@ def _assemble(
         return _mean_stderr(scal[..., i], scal[..., i + 1], N)
 
     R_diffuse, R_diffuse_se = scalar(kernel.S_R_DIFFUSE)
-    R_direct, _ = scalar(kernel.S_R_DIRECT)
+    R_direct, R_direct_se = scalar(kernel.S_R_DIRECT)
     T_direct, T_direct_se = scalar(kernel.S_T_DIRECT)
     T_diffuse, T_diffuse_se = scalar(kernel.S_T_DIFFUSE)
     abs_mean, abs_se = _mean_stderr(absorbed[:, :, 0], absorbed[:, :, 1], N)
@@ -666,6 +666,7 @@ def _assemble(
             btdf_single_direct_stderr=ts_se[c],
             R_specular=R_specular[c],
             R_direct=R_direct[c],
+            R_direct_stderr=R_direct_se[c],
             R_diffuse=R_diffuse[c],
             R_diffuse_stderr=R_diffuse_se[c],
             T_direct=T_direct[c],

@@ -96,8 +96,13 @@ __all__ = [
     "variable_specs",
 ]
 
-#: Version of the file layout, stored as the file attribute ``format_version``.
-FORMAT_VERSION = "1"
+#: Version of the file layout, stored as the file attribute ``format_version``. Version 2
+#: added ``R_direct_stderr``; files of version 1 still load (that variable then reads as
+#: NaN), but a run does not resume or extend them.
+FORMAT_VERSION = "2"
+#: Variables that files of an earlier format version may lack, read as NaN of the shape
+#: of the variable named beside them.
+_ADDED_LATER = {"R_direct_stderr": "R_direct"}
 
 #: The file attribute ``phi_folding``.
 PHI_FOLDING = "phi folded onto [0, 180] deg; 0 = light side, 180 = mirror side"
@@ -222,6 +227,7 @@ def variable_specs(length_unit: str = "mm") -> dict[str, _Spec]:
             "1",
             "unscattered light leaving the top after internal reflections, fraction",
         ),
+        "R_direct_stderr": _Spec(("theta_i",), "f8", "1", "standard error of R_direct"),
         "R_diffuse": _Spec(("theta_i",), "f8", "1", "scattered light leaving the top, fraction"),
         "R_diffuse_stderr": _Spec(("theta_i",), "f8", "1", "standard error of R_diffuse"),
         "T_direct": _Spec(
@@ -2000,7 +2006,10 @@ class Results:
             When case ``i`` is not finished.
         """
         i = self._check(i)
-        v = self.variables
+        v = dict(self.variables)
+        for name, like in _ADDED_LATER.items():  # a file of an earlier format version
+            if name not in v and like in v:
+                v[name] = np.full_like(v[like], np.nan)
         arrays = {
             name: v[name][i].copy()
             for name in (

@@ -32,6 +32,7 @@ TABLE_FIELDS = (
 TOTAL_FIELDS = (
     "R_specular",
     "R_direct",
+    "R_direct_stderr",
     "R_diffuse",
     "R_diffuse_stderr",
     "T_direct",
@@ -84,7 +85,7 @@ class Result:
         The same below the stack (zero for a semi-infinite stack).
     R_specular : numpy.ndarray
         Fresnel reflectance of the top interface at ``theta_i`` (deterministic), ``(T,)``.
-    R_direct : numpy.ndarray
+    R_direct, R_direct_stderr : numpy.ndarray
         Unscattered light leaving the top after internal reflections (a delta in the
         mirror direction, not binned), ``(T,)``.
     R_diffuse, R_diffuse_stderr : numpy.ndarray
@@ -143,6 +144,7 @@ class Result:
     btdf_single_direct_stderr: np.ndarray
     R_specular: np.ndarray
     R_direct: np.ndarray
+    R_direct_stderr: np.ndarray
     R_diffuse: np.ndarray
     R_diffuse_stderr: np.ndarray
     T_direct: np.ndarray

@@ -91,11 +91,16 @@ def test_unscattered_terms_match_adding():
     r_spec, r_dir, t_dir = analytic.unscattered(stack, theta_i)
     np.testing.assert_allclose(res.R_specular, r_spec, rtol=1e-14)
     assert_z_consistent(res.T_direct, res.T_direct_stderr, t_dir, label="T_direct")
-    # R_direct has no stored stderr: per-photon weights are w_in or 0, a binomial.
+    assert_z_consistent(res.R_direct, res.R_direct_stderr, r_dir, label="R_direct")
+    # An unscattered packet leaves with its entry weight w_in = 1 - R_specular or not at
+    # all: a binomial sample, whose per-photon variance (with Bessel's factor) is
+    # w_in^2 p (1 - p) N / (N - 1), p = R_direct / w_in.
     w_in = 1.0 - r_spec
     p = res.R_direct / w_in
-    se = w_in * np.sqrt(p * (1 - p) / res.photons)
-    assert_z_consistent(res.R_direct, se, r_dir, label="R_direct")
+    n = res.photons
+    np.testing.assert_allclose(
+        res.R_direct_stderr, w_in * np.sqrt(p * (1 - p) / (n - 1)), rtol=1e-9
+    )
 
 
 # ---------------------------------------------------------------------------------------

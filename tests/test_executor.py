@@ -13,8 +13,9 @@ from sss.executor import InProcessExecutor, Job
 
 FIELDS = (
     "brdf", "brdf_stderr", "brdf_order", "brdf_single_direct", "btdf", "btdf_stderr",
-    "btdf_order", "R_specular", "R_direct", "R_diffuse", "R_diffuse_stderr", "T_direct",
-    "T_diffuse", "T_diffuse_stderr", "absorbed", "absorbed_stderr", "interactions",
+    "btdf_order", "R_specular", "R_direct", "R_direct_stderr", "R_diffuse",
+    "R_diffuse_stderr", "T_direct", "T_diffuse", "T_diffuse_stderr", "absorbed",
+    "absorbed_stderr", "interactions",
     "brdf_nee", "brdf_nee_order",
 )  # fmt: skip
 

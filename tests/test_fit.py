@@ -43,6 +43,7 @@ def make_result(theta_i, n_theta_o, n_phi, brdf=None, stderr=None) -> Result:
         btdf_single_direct_stderr=zeros.copy(),
         R_specular=np.zeros(t),
         R_direct=np.zeros(t),
+        R_direct_stderr=np.zeros(t),
         R_diffuse=np.zeros(t),
         R_diffuse_stderr=np.zeros(t),
         T_direct=np.zeros(t),

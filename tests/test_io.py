@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from sss.fresnel import critical_angle, reflectance
-from sss.io import PHI_FOLDING, ResultFileConflict, ResultWriter, load
+from sss.io import FORMAT_VERSION, PHI_FOLDING, ResultFileConflict, ResultWriter, load
 from sss.result import Result
 from sss.stack import Layer, Stack
 
@@ -42,6 +42,7 @@ RESULT_ARRAYS = (
     "btdf_single_direct_stderr",
     "R_specular",
     "R_direct",
+    "R_direct_stderr",
     "R_diffuse",
     "R_diffuse_stderr",
     "T_direct",
@@ -87,6 +88,7 @@ def make_case(i: int):
         btdf_single_direct_stderr=np.zeros((t, o, p)),
         R_specular=r(t),
         R_direct=r(t),
+        R_direct_stderr=r(t),
         R_diffuse=r(t),
         R_diffuse_stderr=r(t),
         T_direct=r(t),
@@ -253,7 +255,7 @@ def test03_xarray_layout_and_attributes(tmp_path):
         "length_unit",
     ):
         assert key in a, key
-    assert a["format_version"] == "1" and a["config_toml"] == CONFIG
+    assert a["format_version"] == FORMAT_VERSION and a["config_toml"] == CONFIG
     assert a["phi_folding"] == PHI_FOLDING and a["n_cases"] == 4 and a["length_unit"] == "cm"
     assert int(a["seed"]) == 2**63 + 5 and a["rng"] == "philox" and a["photons"] == 10_000
     walls = [make_case(i)[0].wall_time for i in (0, 2)]
@@ -675,7 +677,7 @@ def test13_sigkill_then_resume_is_bit_identical(tmp_path):
         assert committed >= (4 if mode == "torn" else 2), (mode, committed)
         if path.exists():  # absent, or a complete snapshot
             with h5py.File(path, "r") as f:
-                assert f.attrs["format_version"] == "1"
+                assert f.attrs["format_version"] == FORMAT_VERSION
             snap = load(path, journal=False)
             assert snap.done.sum() >= 1
         if mode == "replace":
@@ -714,7 +716,8 @@ def test14_commit_cost_report(tmp_path):
 
     tables = ("brdf", "brdf_stderr", "brdf_single_direct", "brdf_single_direct_stderr")
     tables += tuple(name.replace("brdf", "btdf") for name in tables)
-    totals = ("R_specular", "R_direct", "R_diffuse", "R_diffuse_stderr", "T_direct")
+    totals = ("R_specular", "R_direct", "R_direct_stderr", "R_diffuse", "R_diffuse_stderr")
+    totals += ("T_direct",)
     totals += ("T_direct_stderr", "T_diffuse", "T_diffuse_stderr")
     result = Result(
         stack=Stack([Layer(optical_depth=1.0, albedo=0.9, g=0.5, n=1.4)]),
@@ -867,3 +870,24 @@ def test17_journal_of_another_format_is_refused_not_overwritten(tmp_path):
     with ResultWriter(path, CONFIG, 3, overwrite=True) as w:
         commit_case(w, 2)
     assert load(path).done.tolist() == [False, False, True]
+
+
+def test18_file_of_format_1_loads_and_is_not_resumed(tmp_path):
+    """Format 2 added R_direct_stderr: a format-1 file (made here by removing it) still
+    loads, that variable reading as NaN, and a run refuses to extend it."""
+    path = tmp_path / "old.h5"
+    write_all(path, 3)
+    new = load(path)
+    assert new.attrs["format_version"] == FORMAT_VERSION == "2"
+    assert np.all(np.isfinite(new.R_direct_stderr))
+    with h5py.File(path, "r+") as f:
+        del f["R_direct_stderr"]
+        f.attrs["format_version"] = "1"
+    old = load(path)
+    assert "R_direct_stderr" not in old.variables
+    for i in range(3):
+        a, b = old.case(i), new.case(i)
+        assert np.all(np.isnan(a.R_direct_stderr)) and a.R_direct_stderr.shape == (3,)
+        assert np.array_equal(a.brdf, b.brdf) and np.array_equal(a.R_direct, b.R_direct)
+    with pytest.raises(ResultFileConflict, match="format_version '1'.*--overwrite"):
+        ResultWriter(path, CONFIG, 3)
