@@ -13,6 +13,9 @@ Measures, in one run on this machine:
   whole chunks): over the whole run, and per case (the difference with a 100-case
   sweep, both after a warm-up run in the same process), into new files and over the
   last round's files (``--overwrite``); best of ``--rounds`` rounds;
+- the same per-case figure for the sweep's compute pipeline alone (the executor's waves,
+  the analytic tables and the assembling of the results, as ``run_sim.py`` runs them,
+  storing nothing): the bound that storing the results is measured against;
 - the per-case cost of each step after the kernel, timed alone on the sweep's cases:
   assembling the result, the analytic tables, the journal commit and the final snapshot.
 
@@ -134,7 +137,8 @@ def run(
                 raise RuntimeError(f"the sweep {cfg.name} failed")
             return time.perf_counter() - t0
 
-        raw, small_t, sweep_t, small_o, sweep_o = [], [], [], [], []
+        raw, small_t, sweep_t, small_o, sweep_o, small_c, sweep_c = ([] for _ in range(7))
+        small_plan = load_config(small)
         for k in range(rounds):
             raw_photons, raw_time = 0, 0.0
             for case in sample:
@@ -146,6 +150,8 @@ def run(
             sweep_t.append(sweep_time(sweep, f"sweep{k}.h5"))
             small_o.append(sweep_time(small, "small0.h5", "--overwrite"))
             sweep_o.append(sweep_time(sweep, "sweep0.h5", "--overwrite"))
+            small_c.append(_pipeline_time(small_plan))
+            sweep_c.append(_pipeline_time(plan))
         report["rounds"] = rounds
         report["raw_engine_photons_per_s"] = max(raw)
         report["raw_engine_photons_per_s_all_rounds"] = raw
@@ -164,12 +170,48 @@ def run(
         per_case_o = (min(sweep_o) - min(small_o)) / (len(plan.cases) - n_small)
         report["per_case_marginal_overwrite_s"] = per_case_o
         report["per_case_over_raw_overwrite"] = raw_per_case / per_case_o
+        per_case_c = (min(sweep_c) - min(small_c)) / (len(plan.cases) - n_small)
+        report["per_case_compute_only_s"] = per_case_c
+        report["per_case_over_raw_compute_only"] = raw_per_case / per_case_c
+        report["per_case_storing_s"] = per_case - per_case_c
         report["per_case_parts_s"] = _parts(plan, photons, tmp)
     report["machine_cores"] = os.cpu_count()
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report, indent=2) + "\n")
     return report
+
+
+def _pipeline_time(plan) -> float:
+    """Seconds of a sweep's compute pipeline alone, as ``run_sim.py`` runs it in-process
+    (run plans, the executor's waves with the analytic tables after each wave, the
+    results assembled in this thread while the next wave runs), storing nothing."""
+    from .analytic import single_scatter_tables
+    from .engine import assemble_many, plan_run
+    from .executor import InProcessExecutor, split_jobs
+
+    sim = plan.simulation
+    t0 = time.perf_counter()
+    plans = {
+        c.index: plan_run(c.stack, sim.theta_i, sim.photons, sim.seed + c.index,
+                          sim.theta_o_bins, sim.phi_bins, sim.max_order,
+                          estimator=sim.estimator)
+        for c in plan.cases
+    }  # fmt: skip
+    stacks = {c.index: c.stack for c in plan.cases}
+
+    def finish(wave: list) -> tuple:
+        first = wave[0][0].plan
+        stacks_done = [stacks[job.case_index] for job, _, _ in wave]
+        return wave, single_scatter_tables(
+            stacks_done, first.theta_i, first.theta_o_edges, first.phi_edges
+        )
+
+    jobs = split_jobs(list(plans.items()), 1)  # whole cases, as in-process
+    for wave, _tables in InProcessExecutor(sim.threads).run_waves(jobs, finish=finish):
+        assemble_many([job.plan for job, _, _ in wave], [t for _, t, _ in wave],
+                      [sec for _, _, sec in wave])  # fmt: skip
+    return time.perf_counter() - t0
 
 
 def _parts(plan, photons: int, tmp: Path) -> dict:
@@ -256,6 +298,12 @@ def main(argv: list[str] | None = None) -> int:
         f"per case, over the last round's file (--overwrite): "
         f"{rep['per_case_marginal_overwrite_s'] * 1e3:.2f} ms "
         f"= {rep['per_case_over_raw_overwrite']:.2f} of raw"
+    )
+    print(
+        f"per case, compute pipeline alone (no storing): "
+        f"{rep['per_case_compute_only_s'] * 1e3:.2f} ms = "
+        f"{rep['per_case_over_raw_compute_only']:.2f} of raw; storing adds "
+        f"{rep['per_case_storing_s'] * 1e3:.2f} ms a case"
     )
     parts = ", ".join(f"{k} {v * 1e3:.3f}" for k, v in rep["per_case_parts_s"].items())
     print(f"per case, the steps after the kernel (ms): {parts}")
