@@ -7,6 +7,7 @@ interrupted run: the finished cases are kept and a rerun of the same command res
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import sys
@@ -196,8 +197,8 @@ def _overrides(args) -> list[str]:
         out.append(f"simulation.photons={args.photons}")
     if args.seed is not None:
         out.append(f"simulation.seed={args.seed}")
-    if args.out is not None:
-        out.append(f"output.path={str(args.out)!r}".replace("'", '"'))
+    if args.out is not None:  # a TOML basic string (JSON's escapes are TOML's)
+        out.append(f"output.path={json.dumps(str(args.out), ensure_ascii=False)}")
     return out
 
 
@@ -456,6 +457,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                 file=sys.stderr,
             )
             return EXIT_USAGE
+    try:  # the directories of a new output path
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(
+            f"error: output.path: cannot create the directory {str(out.parent)!r} "
+            f"({exc.strerror or exc}); allowed: a path whose directories exist or can be "
+            "created",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
     from .io import ResultFileConflict
 
     try:

@@ -308,7 +308,8 @@ SCHEMA: tuple[KeySpec, ...] = (
             "crossed with the other lists."),
     # [output]
     KeySpec("output", "path", "path", STEM_DEFAULT,
-            "Result file, relative to the working directory.", affects_results=False),
+            "Result file, relative to the working directory; missing directories are "
+            "created.", affects_results=False),
 )
 # fmt: on
 
@@ -594,7 +595,7 @@ class _Problems:
         if allowed:
             msg += f" (allowed: {allowed})"
         if key in self.overridden or key.split("[")[0] in self.overridden:
-            msg += " [value from --set]"
+            msg += " [value from the command line]"
         self.items.append(msg)
 
     def unknown(self, key: str, name: str, candidates: Iterable[str], what: str = "") -> str | None:

@@ -142,6 +142,28 @@ def test_bad_arguments_exit_2(tmp_path, argv, fragment):
     assert "Traceback" not in p.stderr
 
 
+def test_out_creates_missing_directories_and_keeps_odd_names(tmp_path):
+    """--out into directories that do not exist yet creates them; a name with a quote and
+    a backslash reaches the file system unchanged (it passes through the TOML override)."""
+    cfg = _write(tmp_path, SMALL.replace("photons = 3000", "photons = 200"))
+    out = tmp_path / "new" / "deeper" / 'we"ird\\name.h5'
+    assert main([str(cfg), "--out", str(out), "--quiet"]) == 0
+    assert out.is_file() and load(out).done.all()
+
+
+def test_out_directory_that_cannot_be_created_exits_2(tmp_path, monkeypatch, capsys):
+    cfg = _write(tmp_path, SMALL)
+
+    def refuse(self, *args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "mkdir", refuse)
+    assert main([str(cfg), "--out", str(tmp_path / "locked" / "x.h5"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "output.path: cannot create the directory" in err and "Permission denied" in err
+    assert "Traceback" not in err and not (tmp_path / "locked").exists()
+
+
 def test_missing_config_exits_2(tmp_path):
     p = _cli(str(tmp_path / "nope.toml"))
     assert p.returncode == 2 and "cannot read" in p.stderr and "Traceback" not in p.stderr

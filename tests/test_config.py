@@ -348,7 +348,7 @@ def test_sweep_overrides(tmp_path):
         ("layer.5.g=0.1", "--set layer.5.g", "layer index 5 out of range"),
         ("nonsense", "--set 'nonsense'", "expected KEY=VALUE"),
         ("simulaton.photons=1", "--set simulaton.photons", "did you mean 'simulation'?"),
-        ("layer.0.g=1.5", "layer.0.g", "[value from --set]"),
+        ("layer.0.g=1.5", "layer.0.g", "[value from the command line]"),
     ],
 )
 def test_bad_overrides(tmp_path, override, key, fragment):
