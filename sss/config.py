@@ -99,6 +99,10 @@ class _Sentinel:
         return self.name
 
 
+#: Most photons per incident angle (``sss.engine.MAX_PHOTONS``, 2**32 chunks of 4096: one
+#: random stream each; written out here so that reading a config does not load numba).
+MAX_PHOTONS = 2**44
+
 #: Default marker: the key must be given (layer parameters: see the parameterization rules).
 REQUIRED = _Sentinel("REQUIRED")
 #: Default marker: the key may be left out and then has no value (``threads``: all cores).
@@ -241,13 +245,14 @@ SCHEMA: tuple[KeySpec, ...] = (
             "models' simplifications).", lo=0.0, hi=1.0, lo_open=True, hi_open=True),
     KeySpec("simulation", "max_photons", "int", 10_000_000,
             "Photon cap per incident angle for Monte Carlo under `method = \"auto\"`.",
-            lo=1),
+            lo=1, hi=MAX_PHOTONS),
     KeySpec("simulation", "estimator", "choice", "binned",
             "Monte Carlo table estimator: `binned` (bin averages) or `next-event` (also "
             "the values at the bin centres, without binning noise, in the `*_nee` "
             "fields of the result; slower per scattering event).", choices=ESTIMATORS),
     KeySpec("simulation", "photons", "int", 100_000,
-            "Photons launched per incident angle and per case.", lo=1),
+            "Photons launched per incident angle and per case (at most 2**44: one random "
+            "stream per chunk of 4096).", lo=1, hi=MAX_PHOTONS),
     KeySpec("simulation", "seed", "int", 0,
             "Seed of the random number streams; case k of a sweep runs with seed + k "
             "(independent streams per case).", lo=0, hi=2**62),

@@ -38,6 +38,7 @@ __all__ = [
     "RunPlan",
     "GROUP_CHUNKS",
     "DEFAULT_MAX_INTERACTIONS",
+    "MAX_PHOTONS",
 ]
 
 #: Table estimators: exit binning (bin averages) and, in addition, next-event (bin centres).
@@ -62,6 +63,11 @@ PARALLEL_CHUNKSIZE = 1
 DEFAULT_MAX_INTERACTIONS = 1_000_000
 
 _STREAM_STRIDE = 2**32
+
+#: Most photons per incident angle: chunk ``c`` of angle ``t`` draws from stream
+#: ``t * 2**32 + c``, so an angle may have at most ``2**32`` chunks (more would reuse the
+#: streams of the next angle).
+MAX_PHOTONS = _STREAM_STRIDE * kernel.CHUNK_SIZE
 
 
 def _check_int(name: str, value, lo: int, hi: int | None = None) -> int:
@@ -220,7 +226,7 @@ def plan_run(
         stack=stack,
         theta_i=angles,
         cos_i=np.cos(np.radians(angles)),
-        photons=_check_int("photons", photons, 1),
+        photons=_check_int("photons", photons, 1, MAX_PHOTONS),
         seed=_check_int("seed", seed, 0, 2**63 - 1),
         theta_o_bins=_check_int("theta_o_bins", theta_o_bins, 1, 1000),
         phi_bins=_check_int("phi_bins", phi_bins, 1, 1000),
@@ -411,12 +417,13 @@ def simulate_to_precision(
     tolerance : float
         Target relative standard error, in (0, 1).
     max_photons : int
-        Photon cap per incident angle (>= 1).
+        Photon cap per incident angle, 1..:data:`MAX_PHOTONS`.
 
     Other parameters are those of :func:`simulate`.
     """
     if not (isinstance(tolerance, (int, float)) and 0.0 < tolerance < 1.0):
         raise ValueError(f"tolerance = {tolerance!r} outside allowed range (0, 1)")
+    _check_int("max_photons", max_photons, 1, MAX_PHOTONS)
     cap = plan_run(
         stack, theta_i, max_photons, seed, theta_o_bins, phi_bins, max_order, max_interactions
     )
@@ -534,7 +541,8 @@ def simulate(
     theta_i : float or sequence of float
         Incident polar angles in degrees, each in [0, 90).
     photons : int
-        Photons launched per incident angle (>= 1).
+        Photons launched per incident angle, 1..:data:`MAX_PHOTONS` (``2**44``: each
+        chunk of an angle has a random stream of its own).
     seed : int
         Seed of the random streams, in [0, 2**63 - 1].
     theta_o_bins : int

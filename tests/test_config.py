@@ -440,6 +440,12 @@ MALFORMED = [
         "must be an integer, got string 'many'",
     ),
     (
+        "photons-too-many",  # more than 2**32 chunks of 4096 would reuse random streams
+        edit("photons = 1000", "photons = 17592186044417"),
+        "simulation.photons",
+        "17592186044417 is out of range (allowed: integer in [1, 17592186044416])",
+    ),
+    (
         "photons-bool",
         edit("photons = 1000", "photons = true"),
         "simulation.photons",
@@ -449,7 +455,7 @@ MALFORMED = [
         "photons-zero",
         edit("photons = 1000", "photons = 0"),
         "simulation.photons",
-        "out of range (allowed: integer >= 1)",
+        "out of range (allowed: integer in [1, 17592186044416])",
     ),
     (
         "photons-fraction",

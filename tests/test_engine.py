@@ -338,7 +338,8 @@ GOOD = Stack([Layer(optical_depth=1.0, albedo=0.5)])
         ({"theta_i": [float("nan")]}, r"theta_i = nan outside allowed range"),
         ({"theta_i": []}, r"theta_i must hold at least one angle"),
         ({"theta_i": "zero"}, r"theta_i must be a number"),
-        ({"photons": 0}, r"photons = 0 outside allowed range >= 1"),
+        ({"photons": 0}, r"photons = 0 outside allowed range \[1, 17592186044416\]"),
+        ({"photons": 2**44 + 1}, r"photons = 17592186044417 outside allowed range \[1, "),
         ({"photons": 1.5}, r"photons must be an integer"),
         ({"photons": True}, r"photons must be an integer"),
         ({"seed": -1}, r"seed = -1 outside allowed range \[0, "),
@@ -430,3 +431,16 @@ def test_next_event_agrees_with_binned_estimator_under_fresnel_boundaries():
         assert np.max(np.abs(z)) < 3.5, np.round(z, 2)
     # and per bin the next-event error is far smaller than the binned one
     assert np.median(res.brdf_nee_stderr / res.brdf_stderr) < 0.5
+
+
+def test_photon_limit_keeps_every_chunk_its_own_stream():
+    """At most 2**32 chunks an angle: chunk c of angle t draws from stream t * 2**32 + c,
+    so the last chunk allowed is still below the first stream of the next angle; the
+    config reader states the same limit without importing numba."""
+    from sss import config, engine, kernel
+
+    assert engine.MAX_PHOTONS == config.MAX_PHOTONS == 2**32 * kernel.CHUNK_SIZE
+    plan = engine.plan_run(GOOD, [0.0, 10.0], engine.MAX_PHOTONS, 1)
+    assert plan.n_chunks == 2**32  # streams 0 .. 2**32 - 1, then 2**32 .. for angle 1
+    with pytest.raises(ValueError, match=r"max_photons = 0 outside allowed range"):
+        engine.simulate_to_precision(GOOD, [0.0], 0.1, 0, 1)
