@@ -279,7 +279,7 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
     import numpy as np
 
     from . import analytic
-    from .engine import assemble_many, plan_run
+    from .engine import assemble_many, fold_groups, plan_run
     from .executor import DaskExecutor, InProcessExecutor, split_jobs
     from .io import ResultWriter
     from .plot import plot_brdf, summary_table
@@ -333,6 +333,7 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
         for job, tallies, sec in wave:
             idx = job.case_index
             partial[idx].update(tallies)
+            fold_groups(plans[idx], partial[idx])  # jobs of a split case: bounded memory
             seconds[idx] += sec
             pending[idx] -= len(job.groups)
             if pending[idx] == 0:

@@ -39,6 +39,9 @@ __all__ = [
     "GROUP_CHUNKS",
     "DEFAULT_MAX_INTERACTIONS",
     "MAX_PHOTONS",
+    "REDUCED",
+    "Reduced",
+    "fold_groups",
 ]
 
 #: Table estimators: exit binning (bin averages) and, in addition, next-event (bin centres).
@@ -107,7 +110,8 @@ class RunPlan:
     :data:`sss.kernel.CHUNK_SIZE` (the last may be shorter); chunk ``c`` draws from
     random stream ``t * 2**32 + c``. Consecutive chunks form *groups* of
     :data:`GROUP_CHUNKS`: a group's tally is the sum of its chunks in chunk order, and the
-    angle's total is the sum of its groups in group order. Any executor that computes
+    angle's total is the sum of its groups in group order (added as they complete, see
+    :class:`Reduced`). Any executor that computes
     whole groups (threads, processes, Dask workers) therefore reproduces the in-process
     result bit for bit.
     """
@@ -248,6 +252,68 @@ def check_threads(threads: int | None) -> int | None:
     return _check_int("threads", threads, 1, numba.config.NUMBA_NUM_THREADS)
 
 
+class Reduced:
+    """Groups ``0 .. count - 1`` of one incident angle, already added in group order.
+
+    A tally dict (see :func:`run_groups`) holds it under ``(REDUCED, t)``: a group that
+    completes while it is the next one of its angle is added into it and dropped, so a
+    run keeps only a few group tallies however many photons it has. The additions are
+    those :func:`assemble` makes (group 0, then each later group added in group order),
+    so the result has the same bits.
+    """
+
+    __slots__ = ("count", "tally")
+
+    def __init__(self, tally: tuple[np.ndarray, ...]) -> None:
+        self.count = 1
+        self.tally = tally
+
+    def __getstate__(self) -> tuple:  # Dask ships it between processes
+        return self.count, self.tally
+
+    def __setstate__(self, state: tuple) -> None:
+        self.count, self.tally = state
+
+
+#: Key word of the reduced prefix of angle ``t`` in a tally dict: ``(REDUCED, t)``.
+REDUCED = "reduced"
+
+
+def _reduced_count(tallies: dict, t: int) -> int:
+    red = tallies.get((REDUCED, t))
+    return 0 if red is None else red.count
+
+
+def _fold(tallies: dict, t: int, j: int) -> None:
+    """Group ``j`` of angle ``t`` (complete, in ``tallies``) joins the reduced prefix if
+    it is the next group in order."""
+    key = (REDUCED, t)
+    red = tallies.get(key)
+    if j != (0 if red is None else red.count):
+        return
+    part = tallies.pop((t, j))
+    if red is None:
+        tallies[key] = Reduced(part)
+        return
+    for acc, p in zip(red.tally, part, strict=True):
+        acc += p
+    red.count += 1
+
+
+def fold_groups(plan: RunPlan, tallies: dict) -> None:
+    """Add every group of ``tallies`` that follows its angle's reduced prefix into it.
+
+    For tally dicts whose groups are all complete, e.g. those merged from several jobs
+    of a case (each job returns whole groups): keeps memory bounded while a large case
+    comes in. The result of :func:`assemble` does not change.
+    """
+    for t in range(plan.theta_i.size):
+        j = _reduced_count(tallies, t)
+        while (t, j) in tallies:
+            _fold(tallies, t, j)
+            j += 1
+
+
 def run_groups(
     plan: RunPlan,
     groups: Sequence[tuple[int, int]] | None = None,
@@ -270,12 +336,14 @@ def run_groups(
     Returns
     -------
     dict
-        ``{(t, j): (tab, order, scalars, absorbed)}``.
+        ``{(t, j): (tab, order, scalars, absorbed, nee_tab, nee_order)}``; the groups
+        ``0 .. m - 1`` of an angle, when they were all run, are summed (in group order)
+        into one :class:`Reduced` record under ``(REDUCED, t)`` instead.
     """
     threads = check_threads(threads)
     if groups is None:
         groups = plan.groups()
-    out = {key: plan.empty_tally() for key in groups}
+    out: dict = {}
     chunks = [
         (t, c)
         for t, j in groups
@@ -314,7 +382,9 @@ def run_many(
     interaction cap; chunks of different plans share the parallel batches, so many small
     cases keep every thread busy. Each chunk's tally is added to its group in
     ``outs[plan index]`` in the order given (increasing chunk order within a group keeps
-    the canonical sum). ``done(i)`` is called once the last listed chunk of plan ``i`` ran.
+    the canonical sum); a group whose last chunk has run and that is the next group of
+    its angle is added into the angle's :class:`Reduced` prefix. ``done(i)`` is called
+    once the last listed chunk of plan ``i`` ran.
     """
     first = plans[0]
     for p in plans[1:]:
@@ -365,8 +435,12 @@ def run_many(
                     k1 += 1
                 out = outs[i]
                 if key not in out:
+                    if j < _reduced_count(out, t):
+                        raise ValueError(f"chunk {c} of angle {t}: its group is already reduced")
                     out[key] = plans[i].empty_tally()
                 kernel.add_slots(*out[key], *slots, k0, k1)
+                if batch[k1 - 1][2] == min((j + 1) * GROUP_CHUNKS, plans[i].n_chunks) - 1:
+                    _fold(out, t, j)  # the group's last chunk has run
                 if done is not None and b0 + k0 <= last[i] < b0 + k1:
                     done(i)
                 k0 = k1
@@ -499,20 +573,35 @@ def assemble_many(
 def _totals(plans: Sequence[RunPlan], group_tallies: Sequence[dict]) -> list[np.ndarray]:
     """The tallies of runs alike summed over their groups, as ``[run, angle, ...]``
     arrays: group 0 of each angle, then the others added in group order (the same bits
-    as adding every group to zeros)."""
+    as adding every group to zeros), starting from the angle's :class:`Reduced` prefix
+    where there is one (left unchanged)."""
+    n_angles = plans[0].theta_i.size
     for plan, tallies in zip(plans, group_tallies, strict=True):
-        missing = [key for key in plan.groups() if key not in tallies]
+        over = [t for t in range(n_angles) if _reduced_count(tallies, t) > plan.n_groups]
+        if over:
+            raise ValueError(f"group tallies of angle {over[0]}: more groups than the plan has")
+        missing = [
+            (t, j)
+            for t in range(n_angles)
+            for j in range(_reduced_count(tallies, t), plan.n_groups)
+            if (t, j) not in tallies
+        ]
         if missing:
             raise ValueError(f"group tallies missing for (angle, group) {missing[:5]}")
-    n_angles = plans[0].theta_i.size
-    firsts = [[tallies[(t, 0)] for t in range(n_angles)] for tallies in group_tallies]
+    starts = [
+        [
+            (red.tally, red.count) if (red := tallies.get((REDUCED, t))) else (tallies[(t, 0)], 1)
+            for t in range(n_angles)
+        ]
+        for tallies in group_tallies
+    ]
     totals = [
-        np.array([[parts[k] for parts in per_angle] for per_angle in firsts])
-        for k in range(len(firsts[0][0]))
+        np.array([[parts[k] for parts, _ in per_angle] for per_angle in starts])
+        for k in range(len(starts[0][0][0]))
     ]
     for c, (plan, tallies) in enumerate(zip(plans, group_tallies, strict=True)):
         for t in range(n_angles):
-            for j in range(1, plan.n_groups):
+            for j in range(starts[c][t][1], plan.n_groups):
                 for total, part in zip(totals, tallies[(t, j)], strict=True):
                     total[c, t] += part
     return totals

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sss import Layer, Stack
-from sss.engine import assemble, assemble_many, plan_run, run_groups
+from sss.engine import Reduced, assemble, assemble_many, plan_run, run_groups
 from sss.executor import InProcessExecutor, Job
 
 FIELDS = (
@@ -82,10 +82,19 @@ def test_waves_finish_in_the_worker_and_match_run_groups(monkeypatch):
     assert sorted(got) == list(range(5))
     assert all(t is not threading.main_thread() for t in threads)
     for job in jobs:
-        want = run_groups(job.plan)
-        for key, parts in want.items():
-            for a, b in zip(parts, got[job.case_index][key], strict=True):
-                assert np.array_equal(a, b)
+        assert_same_tallies(got[job.case_index], run_groups(job.plan))
+
+
+def _arrays(value) -> tuple:
+    """A tally dict value: a group's arrays, or a reduced prefix's count and arrays."""
+    return (value.count, *value.tally) if isinstance(value, Reduced) else tuple(value)
+
+
+def assert_same_tallies(got: dict, want: dict) -> None:
+    assert got.keys() == want.keys()
+    for key, value in want.items():
+        for a, b in zip(_arrays(value), _arrays(got[key]), strict=True):
+            assert np.array_equal(a, b), key
 
 
 def test_waves_stop_when_the_caller_stops(monkeypatch):
@@ -113,3 +122,42 @@ def test_waves_worker_does_not_hang_when_the_caller_fails_near_the_end(monkeypat
         for _ in InProcessExecutor(2).run_waves(jobs):
             raise KeyError("the caller failed")  # while the worker hands on the rest
     assert not {t for t in threading.enumerate() if t.name == "sss-waves"} - before
+
+
+def test_groups_are_reduced_as_they_complete_with_the_same_bits():
+    """A run keeps one reduced prefix per angle instead of every group's tally (memory
+    that does not grow with the photons), with the bits of the sum in group order."""
+    from sss.engine import REDUCED, _run_chunks, fold_groups
+
+    slab = Stack([Layer(optical_depth=1.0, albedo=0.9, g=0.5, n=1.4)])
+    plan = plan_run(slab, [0.0, 40.0], 5 * 64 * 4096 - 100, 7, theta_o_bins=6, phi_bins=4)
+    assert plan.n_groups == 5
+    whole = run_groups(plan)
+    assert set(whole) == {(REDUCED, 0), (REDUCED, 1)}
+    assert all(whole[(REDUCED, t)].count == 5 for t in range(2))
+    # every group on its own (only group 0 starts a prefix), then summed by hand in order
+    alone = {key: run_groups(plan, [key]) for key in plan.groups()}
+    for t in range(2):
+        parts = [alone[(t, 0)][(REDUCED, t)].tally] + [alone[(t, j)][(t, j)] for j in range(1, 5)]
+        total = [a.copy() for a in parts[0]]
+        for part in parts[1:]:
+            for acc, p in zip(total, part, strict=True):
+                acc += p
+        for a, b in zip(total, whole[(REDUCED, t)].tally, strict=True):
+            assert np.array_equal(a, b)
+    # merged out of order, as the jobs of a split case arrive, then folded
+    merged: dict = {}
+    for key in [(1, 3), (0, 2), (1, 0), (0, 4), (0, 0), (1, 1), (0, 1), (0, 3), (1, 2), (1, 4)]:
+        merged.update(alone[key])
+        fold_groups(plan, merged)
+    assert_same_tallies(merged, whole)
+    a, b = assemble(plan, merged, 1.0), assemble(plan, whole, 1.0)
+    for name in FIELDS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert (x is None and y is None) or np.array_equal(x, y), name
+    # a chunk of a group already reduced, or a plan with fewer groups, is refused
+    with pytest.raises(ValueError, match="already reduced"):
+        _run_chunks(plan, [(0, 3)], whole, None, None)
+    short = plan_run(slab, [0.0, 40.0], 3 * 64 * 4096, 7, theta_o_bins=6, phi_bins=4)
+    with pytest.raises(ValueError, match="more groups than the plan has"):
+        assemble(short, whole, 1.0)
