@@ -13,7 +13,7 @@ import functools
 import math
 import numbers
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
 import numba
@@ -162,7 +162,21 @@ class RunPlan:
 
     def groups(self) -> list[tuple[int, int]]:
         """Every ``(angle index, group index)`` in reduction order."""
-        return [(t, j) for t in range(self.theta_i.size) for j in range(self.n_groups)]
+        return list(self.iter_groups())
+
+    def iter_groups(self) -> Iterator[tuple[int, int]]:
+        """:meth:`groups`, one at a time."""
+        for t in range(self.theta_i.size):
+            yield from ((t, j) for j in range(self.n_groups))
+
+    def group_chunks(self, j: int) -> range:
+        """The chunks of group ``j`` of an angle."""
+        return range(j * GROUP_CHUNKS, min((j + 1) * GROUP_CHUNKS, self.n_chunks))
+
+    def group_photons(self, j: int) -> int:
+        """Photons in group ``j`` of an angle."""
+        size = GROUP_CHUNKS * kernel.CHUNK_SIZE
+        return min((j + 1) * size, self.photons) - j * size
 
     def chunk_photons(self, c: int) -> int:
         """Photons in chunk ``c`` of an angle."""
@@ -341,15 +355,18 @@ def run_groups(
         into one :class:`Reduced` record under ``(REDUCED, t)`` instead.
     """
     threads = check_threads(threads)
-    if groups is None:
-        groups = plan.groups()
     out: dict = {}
-    chunks = [
-        (t, c)
-        for t, j in groups
-        for c in range(j * GROUP_CHUNKS, min((j + 1) * GROUP_CHUNKS, plan.n_chunks))
-    ]
-    _run_chunks(plan, chunks, out, threads, progress)
+    # the chunks are listed a slice at a time (a whole number of parallel batches), so
+    # that planning does not grow with the photon count either
+    per_call = _RUN_BATCHES * _batch_size(plan)
+    chunks: list[tuple[int, int]] = []
+    for t, j in plan.iter_groups() if groups is None else groups:
+        chunks.extend((t, c) for c in plan.group_chunks(j))
+        if len(chunks) >= per_call:
+            _run_chunks(plan, chunks[:per_call], out, threads, progress)
+            del chunks[:per_call]
+    if chunks:
+        _run_chunks(plan, chunks, out, threads, progress)
     return out
 
 
@@ -366,6 +383,16 @@ def _run_chunks(
     the sum of every group in canonical chunk order.
     """
     run_many([plan], [(0, t, c) for t, c in chunks], [out], threads, progress)
+
+
+#: Parallel batches per :func:`run_many` call of :func:`run_groups`.
+_RUN_BATCHES = 16
+
+
+def _batch_size(plan: RunPlan) -> int:
+    """Chunks per parallel kernel call (see :data:`BATCH_CHUNKS`)."""
+    slot_bytes = sum(a.nbytes for a in plan.empty_tally(1))
+    return max(BATCH_CHUNKS, min(BATCH_CHUNKS_MAX, BATCH_BYTES // slot_bytes))
 
 
 def run_many(
@@ -409,8 +436,7 @@ def run_many(
     try:
         if threads is not None:
             numba.set_num_threads(threads)
-        slot_bytes = sum(a.nbytes for a in first.empty_tally(1))
-        size = max(BATCH_CHUNKS, min(BATCH_CHUNKS_MAX, BATCH_BYTES // slot_bytes))
+        size = _batch_size(first)
         for b0 in range(0, len(chunks), size):
             batch = chunks[b0 : b0 + size]
             nb = len(batch)

@@ -33,14 +33,7 @@ class Job:
     @property
     def photons(self) -> int:
         """Photons this job launches."""
-        from .engine import GROUP_CHUNKS
-
-        plan = self.plan
-        return sum(
-            plan.chunk_photons(c)
-            for _, j in self.groups
-            for c in range(j * GROUP_CHUNKS, min((j + 1) * GROUP_CHUNKS, plan.n_chunks))
-        )
+        return sum(self.plan.group_photons(j) for _, j in self.groups)
 
 
 def split_jobs(case_plans: Sequence[tuple[int, RunPlan]], workers: int) -> list[Job]:
@@ -121,15 +114,27 @@ class InProcessExecutor:
         When the caller stops early (an exception, Ctrl-C), the worker stops after its
         current parallel batch.
         """
-        from .engine import GROUP_CHUNKS, run_many
+        from .engine import run_many
 
-        chunks = []
-        for i, job in enumerate(jobs):
-            for t, j in job.groups:
-                c1 = min((j + 1) * GROUP_CHUNKS, job.plan.n_chunks)
-                chunks.extend((i, t, c) for c in range(j * GROUP_CHUNKS, c1))
+        size = self.WAVE_CHUNKS
+
+        def waves() -> Iterator[tuple[list, list[int]]]:
+            """The ``(job, angle, chunk)`` triples of the waves, listed as they are run,
+            and the jobs whose last chunk each wave holds."""
+            wave: list[tuple[int, int, int]] = []
+            ends: list[int] = []
+            for i, job in enumerate(jobs):
+                for t, j in job.groups:
+                    for c in job.plan.group_chunks(j):
+                        if len(wave) == size:
+                            yield wave, ends
+                            wave, ends = [], []
+                        wave.append((i, t, c))
+                ends.append(i)
+            if wave or ends:
+                yield wave, ends
+
         outs: list[dict] = [{} for _ in jobs]
-        last_pos = {i: pos for pos, (i, _, _) in enumerate(chunks)}
         stop = threading.Event()
 
         def tick(n: int) -> None:  # after each parallel batch
@@ -138,29 +143,29 @@ class InProcessExecutor:
             if progress is not None:
                 progress(n)
 
-        def compute(w0: int) -> Any:
-            wave = chunks[w0 : w0 + self.WAVE_CHUNKS]
+        def compute(item: tuple[list, list[int]]) -> Any:
+            wave, ends = item
             local = sorted({i for i, _, _ in wave})
             index = {i: k for k, i in enumerate(local)}
             t0 = time.perf_counter()
-            run_many(
-                [jobs[i].plan for i in local],
-                [(index[i], t, c) for i, t, c in wave],
-                [outs[i] for i in local],
-                self.threads,
-                tick,
-            )
+            if wave:
+                run_many(
+                    [jobs[i].plan for i in local],
+                    [(index[i], t, c) for i, t, c in wave],
+                    [outs[i] for i in local],
+                    self.threads,
+                    tick,
+                )
             seconds = (time.perf_counter() - t0) / max(1, len(local))
             finished = []
-            for i in local:
-                if last_pos[i] < w0 + len(wave):  # the job's last chunk has run
-                    finished.append((jobs[i], outs[i], seconds))
-                    outs[i] = {}
+            for i in ends:  # the job's last chunk has run
+                finished.append((jobs[i], outs[i], seconds))
+                outs[i] = {}
             if not finished:
                 return _NOTHING
             return finished if finish is None else finish(finished)
 
-        ahead = _Ahead(compute, range(0, len(chunks), self.WAVE_CHUNKS), stop)
+        ahead = _Ahead(compute, waves(), stop)
         try:
             for value in ahead:
                 if value is not _NOTHING:
@@ -185,7 +190,7 @@ class _Ahead:
 
     def __init__(self, fn: Callable[[Any], Any], items, stop: threading.Event) -> None:
         self._fn = fn
-        self._items = list(items)
+        self._items = iter(items)  # consumed in the worker thread
         self._q: queue.Queue = queue.Queue(maxsize=1)
         self._stop = stop
         self._thread = threading.Thread(target=self._work, name="sss-waves", daemon=True)

@@ -161,3 +161,56 @@ def test_groups_are_reduced_as_they_complete_with_the_same_bits():
     short = plan_run(slab, [0.0, 40.0], 3 * 64 * 4096, 7, theta_o_bins=6, phi_bins=4)
     with pytest.raises(ValueError, match="more groups than the plan has"):
         assemble(short, whole, 1.0)
+
+
+class _First(Exception):
+    """Raised by the stand-in kernel call of the two tests below."""
+
+
+def _watch(monkeypatch, name: str) -> dict:
+    """Count the groups whose chunks are listed, and stop at the first call of
+    ``sss.engine.<name>`` (recording the chunks it was given)."""
+    from sss import engine
+
+    seen: dict = {"groups": 0}
+    real = engine.RunPlan.group_chunks
+
+    def counted(self, j):
+        seen["groups"] += 1
+        return real(self, j)
+
+    def first_call(plans, chunks, *args):
+        seen["chunks"] = list(chunks)
+        raise _First
+
+    monkeypatch.setattr(engine.RunPlan, "group_chunks", counted)
+    monkeypatch.setattr(engine, name, first_call)
+    return seen
+
+
+def test_run_groups_lists_chunks_a_slice_at_a_time(monkeypatch):
+    """Planning a huge run does not list all its chunks before the first kernel call."""
+    from sss import engine
+
+    plan = plan_run(Stack([Layer(optical_depth=1.0, albedo=0.5)]), [0.0], 2**40, 1)
+    seen = _watch(monkeypatch, "_run_chunks")
+    with pytest.raises(_First):
+        run_groups(plan)
+    per_call = engine._RUN_BATCHES * engine._batch_size(plan)
+    assert seen["chunks"] == [(0, c) for c in range(per_call)]
+    assert seen["groups"] <= per_call // engine.GROUP_CHUNKS + 1
+
+
+def test_waves_are_listed_as_they_run(monkeypatch):
+    """The executor lists a wave's chunks when it runs it, not every job's up front."""
+    from sss import engine
+
+    slab = Stack([Layer(optical_depth=1.0, albedo=0.5)])
+    jobs = [Job(k, p, tuple(p.groups())) for k, p in enumerate(
+        [plan_run(slab, [0.0], 2**36, 1), plan_run(slab, [0.0], 2**36, 2)])]  # fmt: skip
+    seen = _watch(monkeypatch, "run_many")
+    with pytest.raises(_First):
+        next(InProcessExecutor(1).run_waves(jobs))
+    wave = InProcessExecutor.WAVE_CHUNKS
+    assert seen["chunks"] == [(0, 0, c) for c in range(wave)]
+    assert seen["groups"] <= wave // engine.GROUP_CHUNKS + 2
