@@ -10,10 +10,11 @@ can hand groups to other executors and get the same bits back.
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import numbers
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
 import numba
@@ -356,18 +357,27 @@ def run_groups(
     """
     threads = check_threads(threads)
     out: dict = {}
-    # the chunks are listed a slice at a time (a whole number of parallel batches), so
-    # that planning does not grow with the photon count either
-    per_call = _RUN_BATCHES * _batch_size(plan)
-    chunks: list[tuple[int, int]] = []
-    for t, j in plan.iter_groups() if groups is None else groups:
-        chunks.extend((t, c) for c in plan.group_chunks(j))
-        if len(chunks) >= per_call:
-            _run_chunks(plan, chunks[:per_call], out, threads, progress)
-            del chunks[:per_call]
-    if chunks:
-        _run_chunks(plan, chunks, out, threads, progress)
+    chunks = (
+        (t, c) for t, j in (plan.iter_groups() if groups is None else groups)
+        for c in plan.group_chunks(j)
+    )  # fmt: skip
+    _run_chunk_stream(plan, chunks, out, threads, progress)
     return out
+
+
+def _run_chunk_stream(
+    plan: RunPlan,
+    chunks: Iterable[tuple[int, int]],
+    out: dict,
+    threads: int | None,
+    progress: Callable[[int], None] | None,
+) -> None:
+    """:func:`_run_chunks` of ``(angle, chunk)`` pairs listed a slice at a time (a whole
+    number of parallel batches), so that planning does not grow with the photon count."""
+    per_call = _RUN_BATCHES * _batch_size(plan)
+    it = iter(chunks)
+    while part := list(itertools.islice(it, per_call)):
+        _run_chunks(plan, part, out, threads, progress)
 
 
 def _run_chunks(
@@ -534,9 +544,8 @@ def simulate_to_precision(
     start = time.perf_counter()
     while True:
         upto = min(done + step, cap.n_chunks)
-        chunks = [(t, c) for t in range(cap.theta_i.size) for c in range(done, upto)]
-        chunks.sort(key=lambda tc: (tc[0], tc[1]))
-        _run_chunks(cap, chunks, acc, threads, progress)
+        chunks = ((t, c) for t in range(cap.theta_i.size) for c in range(done, upto))
+        _run_chunk_stream(cap, chunks, acc, threads, progress)
         done = upto
         photons = min(done * kernel.CHUNK_SIZE, cap.photons)
         plan = replace(cap, photons=photons)
