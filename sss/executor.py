@@ -9,6 +9,7 @@ executor, worker count or thread count is used.
 
 from __future__ import annotations
 
+import math
 import os
 import queue
 import threading
@@ -19,7 +20,7 @@ from typing import Any
 
 from .engine import RunPlan
 
-__all__ = ["Job", "InProcessExecutor", "DaskExecutor", "split_jobs"]
+__all__ = ["Job", "InProcessExecutor", "DaskExecutor", "split_jobs", "JOB_GROUPS"]
 
 
 @dataclass(frozen=True)
@@ -36,8 +37,18 @@ class Job:
         return sum(self.plan.group_photons(j) for _, j in self.groups)
 
 
+#: Most groups in one job of a case cut into parts (about 17 million photons).
+JOB_GROUPS = 64
+
+
 def split_jobs(case_plans: Sequence[tuple[int, RunPlan]], workers: int) -> list[Job]:
-    """Cut cases into jobs: whole cases, or groups of a case when cases are fewer than workers.
+    """Cut cases into jobs: whole cases, or parts of a case when cases are fewer than workers.
+
+    A case that is cut becomes at least ``workers`` parts of consecutive groups in
+    reduction order, each of at most :data:`JOB_GROUPS` groups. The part with an angle's
+    first group sums its groups in its job (:class:`sss.engine.Reduced`) and the caller
+    adds the other parts as they arrive (:func:`sss.engine.fold_groups`), so memory holds
+    the few parts that finish out of order, not every group of a large case.
 
     Parameters
     ----------
@@ -53,10 +64,11 @@ def split_jobs(case_plans: Sequence[tuple[int, RunPlan]], workers: int) -> list[
         if not split or len(groups) == 1:
             jobs.append(Job(idx, plan, tuple(groups)))
             continue
-        n_parts = min(len(groups), workers)
+        n = len(groups)
+        n_parts = min(n, max(workers, math.ceil(n / JOB_GROUPS)))
+        bounds = [n * p // n_parts for p in range(n_parts + 1)]
         for p in range(n_parts):
-            part = tuple(groups[p::n_parts])
-            jobs.append(Job(idx, plan, part))
+            jobs.append(Job(idx, plan, tuple(groups[bounds[p] : bounds[p + 1]])))
     return jobs
 
 

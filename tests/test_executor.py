@@ -214,3 +214,21 @@ def test_waves_are_listed_as_they_run(monkeypatch):
     wave = InProcessExecutor.WAVE_CHUNKS
     assert seen["chunks"] == [(0, 0, c) for c in range(wave)]
     assert seen["groups"] <= wave // engine.GROUP_CHUNKS + 2
+
+
+def test_split_cases_are_cut_into_consecutive_parts():
+    """Parts of consecutive groups in reduction order, at least one per worker and at
+    most JOB_GROUPS groups each; whole cases when there are enough of them."""
+    from sss.executor import JOB_GROUPS, split_jobs
+
+    slab = Stack([Layer(optical_depth=1.0, albedo=0.5)])
+    big = plan_run(slab, [0.0, 30.0], 100 * 64 * 4096, 1)  # 100 groups per angle
+    small = plan_run(slab, [0.0], 3 * 64 * 4096, 2)
+    for plan, workers, parts in ((big, 2, 4), (big, 5, 5), (small, 2, 2), (small, 8, 3)):
+        jobs = split_jobs([(0, plan)], workers)
+        assert len(jobs) == parts
+        assert [key for job in jobs for key in job.groups] == plan.groups()
+        assert all(0 < len(job.groups) <= JOB_GROUPS for job in jobs)
+        assert sum(job.photons for job in jobs) == plan.photons * plan.theta_i.size
+    whole = split_jobs([(0, big), (1, small)], 2)
+    assert [job.groups for job in whole] == [tuple(big.groups()), tuple(small.groups())]
