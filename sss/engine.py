@@ -112,9 +112,8 @@ class RunPlan:
     random stream ``t * 2**32 + c``. Consecutive chunks form *groups* of
     :data:`GROUP_CHUNKS`: a group's tally is the sum of its chunks in chunk order, and the
     angle's total is the sum of its groups in group order (added as they complete, see
-    :class:`Reduced`). Any executor that computes
-    whole groups (threads, processes, Dask workers) therefore reproduces the in-process
-    result bit for bit.
+    :class:`Reduced`). Any executor that computes whole groups (threads, processes, Dask
+    workers) therefore reproduces the in-process result bit for bit.
     """
 
     stack: Stack
@@ -290,7 +289,7 @@ class Reduced:
         self.count, self.tally = state
 
 
-#: Key word of the reduced prefix of angle ``t`` in a tally dict: ``(REDUCED, t)``.
+#: First item of the key of angle ``t``'s reduced prefix in a tally dict: ``(REDUCED, t)``.
 REDUCED = "reduced"
 
 
