@@ -399,15 +399,22 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
             print(summary_table(first))
         else:
             print(f"{'case':>5s}  {'R_diffuse(theta_i[0])':>24s}  {'T_diffuse':>20s}  params")
-            for i, case in enumerate(plan.cases):
+            for i, case in enumerate(plan.cases[:SUMMARY_CASES]):
                 r = col["R_diffuse"][i, 0]
                 rs = col["R_diffuse_stderr"][i, 0]
                 t = col["T_diffuse"][i, 0]
                 ts = col["T_diffuse_stderr"][i, 0]
                 print(f"{i:5d}  {r:12.5f} +- {rs:8.5f}  {t:9.5f} +- {ts:8.5f}  {case.label}")
+            if len(plan.cases) > SUMMARY_CASES:
+                more = len(plan.cases) - SUMMARY_CASES
+                print(f"  ... and {more} more case(s): all of them are in {out}")
         total_wall = float(np.nansum(col["wall_time"]))
         print(f"wrote {out} ({len(plan.cases)} case(s), {total_wall:.2f} s simulated) and {png}")
     return EXIT_OK
+
+
+#: Cases listed in the summary a sweep prints at the end (all are in the file).
+SUMMARY_CASES = 30
 
 
 def quiet_openmp() -> None:

@@ -320,3 +320,22 @@ def test_cold_first_run_says_it_compiles_and_a_warm_one_does_not(tmp_path):
         runs.append(p.stderr)
     assert "compiling the numba kernel" in runs[0]
     assert "compiling" not in runs[1]
+
+
+def test_sweep_summary_lists_the_first_cases_and_says_where_the_rest_are(
+    tmp_path, monkeypatch, capsys
+):
+    import sss.cli
+
+    monkeypatch.setattr(sss.cli, "SUMMARY_CASES", 5)
+    cfg = _write(tmp_path, SWEEP.replace("photons = 3000", "photons = 300"))
+    out = tmp_path / "sweep.h5"
+    assert main([str(cfg), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    loaded = load(out)
+    for i in range(5):
+        r, rs = loaded.R_diffuse[i, 0], loaded.R_diffuse_stderr[i, 0]
+        assert f"{i:5d}  {r:12.5f} +- {rs:8.5f}" in text
+    assert f"{5:5d}  " not in text
+    assert f"... and 7 more case(s): all of them are in {out}" in text
+    assert "wrote" in text and "12 case(s)" in text
