@@ -224,7 +224,12 @@ def test_dask_local_cluster_equals_in_process(tmp_path):
     pytest.importorskip("dask.distributed")
     sweep = _write(tmp_path, SWEEP.replace('"layer.0.g" = [0.0, 0.5, 0.9]\n', ""))
     single = _write(tmp_path, SMALL.replace("photons = 3000", "photons = 600000"), "big.toml")
-    for cfg in (sweep, single):
+    # one angle of 3 groups on 2 workers: parts of 1 and 2 groups, the second folded by
+    # the client when it arrives (sss.engine.fold_groups)
+    one = SMALL.replace("photons = 3000", "photons = 600000").replace(
+        "theta_i = [0.0, 50.0]", "theta_i = [30.0]"
+    )
+    for cfg in (sweep, single, _write(tmp_path, one, "one.toml")):
         a, b = tmp_path / f"{cfg.stem}_inproc.h5", tmp_path / f"{cfg.stem}_dask.h5"
         assert _cli(str(cfg), "--out", str(a), "--quiet").returncode == 0
         p = _cli(str(cfg), "--out", str(b), "--quiet", "--scheduler", "local", "--workers", "2")
