@@ -274,6 +274,13 @@ class Reduced:
     run keeps only a few group tallies however many photons it has. The additions are
     those :func:`assemble` makes (group 0, then each later group added in group order),
     so the result has the same bits.
+
+    Attributes
+    ----------
+    count : int
+        Groups summed (``0 .. count - 1``).
+    tally : tuple of numpy.ndarray
+        Their sum, laid out as one group's tally (:meth:`RunPlan.empty_tally`).
     """
 
     __slots__ = ("count", "tally")
@@ -320,6 +327,13 @@ def fold_groups(plan: RunPlan, tallies: dict) -> None:
     For tally dicts whose groups are all complete, e.g. those merged from several jobs
     of a case (each job returns whole groups): keeps memory bounded while a large case
     comes in. The result of :func:`assemble` does not change.
+
+    Parameters
+    ----------
+    plan : RunPlan
+        The case's plan.
+    tallies : dict
+        Its tally dict (as :func:`run_groups` returns), changed in place.
     """
     for t in range(plan.theta_i.size):
         j = _reduced_count(tallies, t)
