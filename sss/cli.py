@@ -138,8 +138,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: Seconds between two progress lines within a case, when not on a terminal.
+LOG_INTERVAL_S = 30.0
+
+
 class _Progress:
-    """tqdm bar on a terminal, plain log lines otherwise, nothing when quiet."""
+    """tqdm bar on a terminal, plain log lines otherwise (one per finished case, and one
+    every :data:`LOG_INTERVAL_S` seconds within a long case), nothing when quiet."""
 
     def __init__(self, total_photons: int, n_cases: int, quiet: bool) -> None:
         self.quiet = quiet
@@ -148,6 +153,7 @@ class _Progress:
         self.done_cases = 0
         self.bar = None
         self.t0 = time.perf_counter()
+        self.last_log = self.t0
         self.photons = 0
         if not quiet and sys.stderr.isatty():
             from tqdm import tqdm
@@ -161,6 +167,23 @@ class _Progress:
         self.photons += n
         if self.bar is not None:
             self.bar.update(n)
+            return
+        now = time.perf_counter()
+        if not self.quiet and now - self.last_log >= LOG_INTERVAL_S and self.photons < self.total:
+            self.last_log = now
+            rate, eta = self._rate_eta(now)
+            share = 100.0 * self.photons / self.total
+            print(
+                f"{self.photons:.4g} of {self.total:.4g} photons ({share:.1f}%); "
+                f"{rate:.3g} photons/s, ETA {eta:.0f} s",
+                file=sys.stderr, flush=True,
+            )  # fmt: skip
+
+    def _rate_eta(self, now: float) -> tuple[float, float]:
+        elapsed = now - self.t0
+        rate = self.photons / elapsed if elapsed > 0 else 0.0
+        left = self.total - self.photons
+        return rate, (left / rate if rate > 0 else float("nan"))
 
     def case_done(self, label: str, seconds: float) -> None:
         self.done_cases += 1
@@ -169,10 +192,8 @@ class _Progress:
         if self.bar is not None:
             self.bar.set_description(f"cases {self.done_cases}/{self.n_cases}")
             return
-        elapsed = time.perf_counter() - self.t0
-        rate = self.photons / elapsed if elapsed > 0 else 0.0
-        left = self.total - self.photons
-        eta = left / rate if rate > 0 else float("nan")
+        self.last_log = now = time.perf_counter()
+        rate, eta = self._rate_eta(now)
         print(
             f"case {self.done_cases}/{self.n_cases} done{(' (' + label + ')') if label else ''}"
             f" in {seconds:.2f} s; {rate:.3g} photons/s, ETA {eta:.0f} s",

@@ -344,3 +344,18 @@ def test_sweep_summary_lists_the_first_cases_and_says_where_the_rest_are(
     assert f"{5:5d}  " not in text
     assert f"... and 7 more case(s): all of them are in {out}" in text
     assert "wrote" in text and "12 case(s)" in text
+
+
+def test_plain_progress_lines_within_a_long_case(tmp_path, monkeypatch, capsys):
+    """Not on a terminal, a long case logs its photons, rate and ETA every LOG_INTERVAL_S
+    seconds (here: after every parallel batch), besides the line when it is done."""
+    import sss.cli
+
+    monkeypatch.setattr(sss.cli, "LOG_INTERVAL_S", 0.0)
+    cfg = _write(tmp_path, SMALL.replace("photons = 3000", "photons = 700000"))
+    assert main([str(cfg), "--out", str(tmp_path / "long.h5")]) == 0
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if " photons (" in line]
+    assert lines, err
+    assert all(" of 1.4e+06 photons (" in line and "ETA" in line for line in lines)
+    assert "case 1/1 done" in err
