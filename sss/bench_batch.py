@@ -183,34 +183,16 @@ def run(
 
 
 def _pipeline_time(plan) -> float:
-    """Seconds of a sweep's compute pipeline alone, as ``run_sim.py`` runs it in-process
-    (run plans, the executor's waves with the analytic tables after each wave, the
-    results assembled in this thread while the next wave runs), storing nothing."""
-    from .analytic import single_scatter_tables
-    from .engine import assemble_many, plan_run
-    from .executor import InProcessExecutor, split_jobs
+    """Seconds of a sweep's compute pipeline alone, the one ``run_sim.py`` runs
+    (:func:`sss.cli.compute_cases`, in-process), storing nothing."""
+    from .cli import compute_cases, plan_cases
+    from .executor import InProcessExecutor
 
-    sim = plan.simulation
     t0 = time.perf_counter()
-    plans = {
-        c.index: plan_run(c.stack, sim.theta_i, sim.photons, sim.seed + c.index,
-                          sim.theta_o_bins, sim.phi_bins, sim.max_order,
-                          estimator=sim.estimator)
-        for c in plan.cases
-    }  # fmt: skip
     stacks = {c.index: c.stack for c in plan.cases}
-
-    def finish(wave: list) -> tuple:
-        first = wave[0][0].plan
-        stacks_done = [stacks[job.case_index] for job, _, _ in wave]
-        return wave, single_scatter_tables(
-            stacks_done, first.theta_i, first.theta_o_edges, first.phi_edges
-        )
-
-    jobs = split_jobs(list(plans.items()), 1)  # whole cases, as in-process
-    for wave, _tables in InProcessExecutor(sim.threads).run_waves(jobs, finish=finish):
-        assemble_many([job.plan for job, _, _ in wave], [t for _, t, _ in wave],
-                      [sec for _, _, sec in wave])  # fmt: skip
+    executor = InProcessExecutor(plan.simulation.threads)
+    for _ in compute_cases(plan_cases(plan, plan.cases), stacks, executor):
+        pass
     return time.perf_counter() - t0
 
 

@@ -12,7 +12,7 @@ import os
 import re
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_FAILURE", "EXIT_USAGE"]
@@ -140,6 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: Seconds between two progress lines within a case, when not on a terminal.
 LOG_INTERVAL_S = 30.0
+#: Cases listed in the summary a sweep prints at the end (all are in the file).
+SUMMARY_CASES = 30
 
 
 class _Progress:
@@ -286,70 +288,50 @@ def _run_models(plan, cases, writer, quiet: bool) -> None:
                 print(f"  simplified: {note}")
 
 
-def _import_plotting() -> None:
-    """Import matplotlib for the figure at the end (a thread runs it during the run)."""
-    import matplotlib.backends.backend_agg  # noqa: F401
-    import matplotlib.figure  # noqa: F401
-
-
-def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
-    import threading
-
-    # matplotlib takes ~0.4 s to import: done meanwhile, while the kernels load and run
-    threading.Thread(target=_import_plotting, name="sss-import", daemon=True).start()
-    import numpy as np
-
-    from . import analytic
-    from .engine import assemble_many, fold_groups, plan_run
-    from .executor import DaskExecutor, InProcessExecutor, split_jobs
-    from .io import ResultWriter
-    from .plot import plot_brdf, summary_table
+def plan_cases(plan, cases: Sequence) -> list:
+    """``(case index, run plan)`` of each of ``cases`` with the config's simulation
+    settings (case ``k`` runs with ``seed + k``)."""
+    from .engine import plan_run
 
     sim = plan.simulation
-    writer = ResultWriter(
-        out, plan.resolved_toml(), len(plan.cases), overwrite=args.overwrite,
-        length_unit=plan.stack_settings.length_unit,
-    )  # fmt: skip
-    done = writer.done_cases()
-    todo = [c for c in plan.cases if c.index not in done]
-    quiet = args.quiet
-    if done and not quiet:
-        print(f"resuming {out}: {len(done)} of {len(plan.cases)} case(s) already done")
-    case_plans = []
-    if sim.method != "monte-carlo":  # cheap models, or auto: per case, in this process
-        _run_models(plan, todo, writer, quiet)
-        todo = []
-    for case in todo:
-        case_plans.append(
-            (
-                case.index,
-                plan_run(
-                    case.stack, sim.theta_i, sim.photons, sim.seed + case.index,
-                    sim.theta_o_bins, sim.phi_bins, sim.max_order,
-                    estimator=sim.estimator,
-                ),
-            )
-        )  # fmt: skip
-    threads = args.workers if args.scheduler is None and args.workers else sim.threads
-    prog = _Progress(sum(p.photons * p.theta_i.size for _, p in case_plans), len(todo), quiet)
-    if case_plans and not _kernel_cached():
-        prog.log("compiling the numba kernel (first run only; cached afterwards) ...")
-    executor = (
-        InProcessExecutor(threads)
-        if args.scheduler is None
-        else DaskExecutor(args.scheduler, args.workers)
-    )
-    by_case = {c.index: c for c in plan.cases}
+    return [
+        (case.index, plan_run(case.stack, sim.theta_i, sim.photons, sim.seed + case.index,
+                              sim.theta_o_bins, sim.phi_bins, sim.max_order,
+                              estimator=sim.estimator))
+        for case in cases
+    ]  # fmt: skip
+
+
+def compute_cases(case_plans: Sequence, stacks: Mapping, executor, progress=None) -> Iterator:
+    """The compute pipeline of a run: yields ``(indices, results, brdf1, btdf1)`` as cases
+    finish, storing nothing (``run_sim.py`` stores them; ``sss.bench_batch`` times it).
+
+    The executor runs the cases' jobs in waves; after a wave, where the executor runs it
+    (so that it never overlaps a kernel), the finished cases' tallies are gathered and
+    their analytic single-scatter BRDF and BTDF tables computed in one parallel call; the
+    results are assembled here, in the caller's thread, while the next wave runs.
+
+    Parameters
+    ----------
+    case_plans : sequence of (int, RunPlan)
+        From :func:`plan_cases`.
+    stacks : mapping of int to Stack
+        The stack of each case index.
+    executor : InProcessExecutor or DaskExecutor
+        Where the jobs run.
+    progress : callable, optional
+        Called with the photons finished after each parallel batch (or job).
+    """
+    from . import analytic
+    from .engine import assemble_many, fold_groups
+    from .executor import split_jobs
+
     plans = dict(case_plans)
     pending = {idx: len(p.groups()) for idx, p in case_plans}
     partial: dict[int, dict] = {idx: {} for idx in pending}
     seconds: dict[int, float] = dict.fromkeys(pending, 0.0)
-    case0 = None  # (Result, analytic single-scatter BRDF) of case 0, when run here
 
     def finish(wave):
-        """The cases a wave finished, their tallies and their analytic single-scatter
-        tables (one parallel call; runs where the executor runs the wave, so that it
-        never overlaps a kernel)."""
         finished = []
         for job, tallies, sec in wave:
             idx = job.case_index
@@ -363,21 +345,68 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
             return None
         first = plans[finished[0]]
         tables = analytic.single_scatter_tables(
-            [by_case[idx].stack for idx in finished], first.theta_i, first.theta_o_edges,
+            [stacks[idx] for idx in finished], first.theta_i, first.theta_o_edges,
             first.phi_edges,
         )  # fmt: skip
         return finished, [partial.pop(idx) for idx in finished], tables
 
+    jobs = split_jobs(case_plans, executor.workers)
+    for done in executor.run_waves(jobs, progress=progress, finish=finish):
+        if done is None:
+            continue
+        finished, tallies, (brdf1, btdf1) = done
+        results = assemble_many(
+            [plans[idx] for idx in finished], tallies, [seconds[idx] for idx in finished]
+        )
+        yield finished, results, brdf1, btdf1
+
+
+def _import_plotting() -> None:
+    """Import matplotlib for the figure at the end (a thread runs it during the run)."""
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+
+
+def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
+    import threading
+
+    # matplotlib takes ~0.4 s to import: done meanwhile, while the kernels load and run
+    threading.Thread(target=_import_plotting, name="sss-import", daemon=True).start()
+    import numpy as np
+
+    from .executor import DaskExecutor, InProcessExecutor
+    from .io import ResultWriter
+    from .plot import plot_brdf, summary_table
+
+    sim = plan.simulation
+    writer = ResultWriter(
+        out, plan.resolved_toml(), len(plan.cases), overwrite=args.overwrite,
+        length_unit=plan.stack_settings.length_unit,
+    )  # fmt: skip
+    done = writer.done_cases()
+    todo = [c for c in plan.cases if c.index not in done]
+    quiet = args.quiet
+    if done and not quiet:
+        print(f"resuming {out}: {len(done)} of {len(plan.cases)} case(s) already done")
+    if sim.method != "monte-carlo":  # cheap models, or auto: per case, in this process
+        _run_models(plan, todo, writer, quiet)
+        todo = []
+    case_plans = plan_cases(plan, todo)
+    threads = args.workers if args.scheduler is None and args.workers else sim.threads
+    prog = _Progress(sum(p.photons * p.theta_i.size for _, p in case_plans), len(todo), quiet)
+    if case_plans and not _kernel_cached():
+        prog.log("compiling the numba kernel (first run only; cached afterwards) ...")
+    executor = (
+        InProcessExecutor(threads)
+        if args.scheduler is None
+        else DaskExecutor(args.scheduler, args.workers)
+    )
+    by_case = {c.index: c for c in plan.cases}
+    stacks = {c.index: c.stack for c in plan.cases}
+    case0 = None  # (Result, analytic single-scatter BRDF) of case 0, when run here
     try:
-        jobs = split_jobs(case_plans, executor.workers)
-        for done in executor.run_waves(jobs, progress=prog.photons_done, finish=finish):
-            if done is None:
-                continue
-            finished, tallies, (brdf1, btdf1) = done
-            # assembled here while the next wave runs
-            results = assemble_many(
-                [plans[idx] for idx in finished], tallies, [seconds[idx] for idx in finished]
-            )
+        computed = compute_cases(case_plans, stacks, executor, prog.photons_done)
+        for finished, results, brdf1, btdf1 in computed:
             cases = [by_case[idx] for idx in finished]
             for case, res in zip(cases, results, strict=True):
                 res.info["case_label"] = case.label
@@ -388,7 +417,7 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
             for k, (idx, res) in enumerate(zip(finished, results, strict=True)):
                 if idx == 0:  # kept for the figure
                     case0 = (res, brdf1[k])
-                prog.case_done(by_case[idx].label, seconds[idx])
+                prog.case_done(by_case[idx].label, res.wall_time)
     except KeyboardInterrupt:
         prog.close()
         writer.close()
@@ -432,10 +461,6 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
         total_wall = float(np.nansum(col["wall_time"]))
         print(f"wrote {out} ({len(plan.cases)} case(s), {total_wall:.2f} s simulated) and {png}")
     return EXIT_OK
-
-
-#: Cases listed in the summary a sweep prints at the end (all are in the file).
-SUMMARY_CASES = 30
 
 
 def quiet_openmp() -> None:
