@@ -374,28 +374,13 @@ def run_groups(
         (t, c) for t, j in (plan.iter_groups() if groups is None else groups)
         for c in plan.group_chunks(j)
     )  # fmt: skip
-    _run_chunk_stream(plan, chunks, out, threads, progress)
+    _run_chunks(plan, chunks, out, threads, progress)
     return out
-
-
-def _run_chunk_stream(
-    plan: RunPlan,
-    chunks: Iterable[tuple[int, int]],
-    out: dict,
-    threads: int | None,
-    progress: Callable[[int], None] | None,
-) -> None:
-    """:func:`_run_chunks` of ``(angle, chunk)`` pairs listed a slice at a time (a whole
-    number of parallel batches), so that planning does not grow with the photon count."""
-    per_call = _RUN_BATCHES * _batch_size(plan)
-    it = iter(chunks)
-    while part := list(itertools.islice(it, per_call)):
-        _run_chunks(plan, part, out, threads, progress)
 
 
 def _run_chunks(
     plan: RunPlan,
-    chunks: Sequence[tuple[int, int]],
+    chunks: Iterable[tuple[int, int]],
     out: dict,
     threads: int | None,
     progress: Callable[[int], None] | None,
@@ -403,9 +388,14 @@ def _run_chunks(
     """Run ``(angle, chunk)`` pairs and add each chunk's tally to its group in ``out``.
 
     Within a group, chunks must come in increasing order (also across calls), which keeps
-    the sum of every group in canonical chunk order.
+    the sum of every group in canonical chunk order. The pairs are taken a slice at a
+    time (a whole number of parallel batches), so that planning does not grow with the
+    photon count.
     """
-    run_many([plan], [(0, t, c) for t, c in chunks], [out], threads, progress)
+    per_call = _RUN_BATCHES * _batch_size(plan)
+    it = iter(chunks)
+    while part := list(itertools.islice(it, per_call)):
+        run_many([plan], [(0, t, c) for t, c in part], [out], threads, progress)
 
 
 #: Parallel batches per :func:`run_many` call of :func:`run_groups`.
@@ -558,7 +548,7 @@ def simulate_to_precision(
     while True:
         upto = min(done + step, cap.n_chunks)
         chunks = ((t, c) for t in range(cap.theta_i.size) for c in range(done, upto))
-        _run_chunk_stream(cap, chunks, acc, threads, progress)
+        _run_chunks(cap, chunks, acc, threads, progress)
         done = upto
         photons = min(done * kernel.CHUNK_SIZE, cap.photons)
         plan = replace(cap, photons=photons)

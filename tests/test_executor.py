@@ -193,11 +193,11 @@ def test_run_groups_lists_chunks_a_slice_at_a_time(monkeypatch):
     from sss import engine
 
     plan = plan_run(Stack([Layer(optical_depth=1.0, albedo=0.5)]), [0.0], 2**40, 1)
-    seen = _watch(monkeypatch, "_run_chunks")
+    seen = _watch(monkeypatch, "run_many")
     with pytest.raises(_First):
         run_groups(plan)
     per_call = engine._RUN_BATCHES * engine._batch_size(plan)
-    assert seen["chunks"] == [(0, c) for c in range(per_call)]
+    assert seen["chunks"] == [(0, 0, c) for c in range(per_call)]
     assert seen["groups"] <= per_call // engine.GROUP_CHUNKS + 1
 
 
