@@ -2006,10 +2006,7 @@ class Results:
             When case ``i`` is not finished.
         """
         i = self._check(i)
-        v = dict(self.variables)
-        for name, like in _ADDED_LATER.items():  # a file of an earlier format version
-            if name not in v and like in v:
-                v[name] = np.full_like(v[like], np.nan)
+        v = self.variables
         arrays = {
             name: v[name][i].copy()
             for name in (
@@ -2021,7 +2018,11 @@ class Results:
                 "absorbed_stderr",
                 "interactions",
             )
+            if name in v or name not in _ADDED_LATER
         }
+        for name, like in _ADDED_LATER.items():
+            if name not in arrays:  # absent from a file of an earlier format version
+                arrays[name] = np.full_like(v[like][i], np.nan)
         ledger = {
             name[len("ledger_") :]: v[name][i].copy()
             for name in v
