@@ -104,6 +104,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .jsonvalue import jsonable
 from .stack import Layer, Stack
 
 __all__ = [
@@ -180,30 +181,9 @@ _CHUNK = 4096  # sss.kernel.CHUNK_SIZE, without importing numba here
 # --------------------------------------------------------------------------------------
 
 
-def _encode(value: Any) -> Any:
-    """Plain-JSON form: arrays to lists, NaN to None, +-inf to "inf"/"-inf"."""
-    if isinstance(value, np.ndarray):
-        return _encode(value.tolist())
-    if isinstance(value, dict):
-        return {str(k): _encode(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_encode(v) for v in value]
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        x = float(value)
-        if math.isnan(x):
-            return None
-        if math.isinf(x):
-            return "inf" if x > 0 else "-inf"
-        return x
-    return value
-
-
 def _decode_numbers(value: Any) -> Any:
-    """Inverse of :func:`_encode` for numeric nested lists (None -> NaN, "inf" -> inf)."""
+    """Inverse of ``jsonable(..., inf_as_text=True)`` for numeric nested lists (None ->
+    NaN, "inf" -> inf)."""
     if isinstance(value, list):
         return [_decode_numbers(v) for v in value]
     if value is None:
@@ -320,7 +300,7 @@ class StabilityMap:
 
     def to_dict(self) -> dict[str, Any]:
         """The map as a plain-JSON-serializable dict (see the module docstring)."""
-        return _encode(
+        return jsonable(
             {
                 "format": _FORMAT,
                 "version": _VERSION,
@@ -331,7 +311,8 @@ class StabilityMap:
                 "mc": self.mc,
                 "methods": self.methods,
                 "uncertain_cells": self.uncertain_cells(),
-            }
+            },
+            inf_as_text=True,
         )
 
     @classmethod
