@@ -112,15 +112,14 @@ def _totals(res) -> dict[str, float]:
     """sss's totals at normal incidence in MCML's grouping, with standard errors.
 
     MCML's diffuse reflectance is all that leaves the top but the specular part, so it
-    is sss's ``R_direct + R_diffuse``; the error is ``R_diffuse``'s (``R_direct``, light
-    returned unscattered by an inner interface, is small and has none in the result).
-    The transmittance's error is that of its two parts in quadrature (an upper bound:
-    the parts of one photon exclude each other).
+    is sss's ``R_direct + R_diffuse``. Its error, and the transmittance's, are those of
+    the two parts in quadrature (an upper bound: the parts of one photon exclude each
+    other).
     """
     return {
         "R_specular": float(res.R_specular[0]),
         "R_diffuse": float(res.R_direct[0] + res.R_diffuse[0]),
-        "R_diffuse_stderr": float(res.R_diffuse_stderr[0]),
+        "R_diffuse_stderr": float(math.hypot(res.R_direct_stderr[0], res.R_diffuse_stderr[0])),
         "T_total": float(res.T_direct[0] + res.T_diffuse[0]),
         "T_total_stderr": float(math.hypot(res.T_direct_stderr[0], res.T_diffuse_stderr[0])),
     }
