@@ -75,13 +75,18 @@ MAX_PHOTONS = _STREAM_STRIDE * kernel.CHUNK_SIZE
 
 
 def _check_int(name: str, value, lo: int, hi: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
+    rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be an integer in allowed range {rng}, got {value!r}")
     v = int(value)
     if v < lo or (hi is not None and v > hi):
-        rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
         raise ValueError(f"{name} = {v} outside allowed range {rng}")
     return v
+
+
+def _all_real(values) -> bool:
+    """Whether every item is a real number (booleans are not)."""
+    return all(isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_)) for v in values)
 
 
 def _check_theta_i(theta_i) -> np.ndarray:
@@ -92,9 +97,15 @@ def _check_theta_i(theta_i) -> np.ndarray:
             f"theta_i must be a number or a list of numbers (degrees), got {theta_i!r}"
         )
     try:
-        arr = np.asarray(theta_i, dtype=np.float64).ravel()
-    except (TypeError, ValueError):
-        raise ValueError(f"theta_i must be numbers in degrees, got {theta_i!r}") from None
+        arr = np.asarray(theta_i)
+    except (TypeError, ValueError):  # ragged nesting
+        arr = np.empty((0, 0))
+    if arr.ndim != 1 or not (arr.size == 0 or arr.dtype.kind in "iuf" or _all_real(theta_i)):
+        raise ValueError(
+            "theta_i must be a number or a flat list of numbers (degrees in [0, 90)), "
+            f"got {theta_i!r}"
+        )
+    arr = arr.astype(np.float64)
     if arr.size == 0:
         raise ValueError("theta_i must hold at least one angle (degrees in [0, 90))")
     bad = arr[~((arr >= 0.0) & (arr < 90.0))]
@@ -249,7 +260,7 @@ def plan_run(
         theta_o_bins=_check_int("theta_o_bins", theta_o_bins, 1, 1000),
         phi_bins=_check_int("phi_bins", phi_bins, 1, 1000),
         max_order=_check_int("max_order", max_order, 1, 1000),
-        max_interactions=_check_int("max_interactions", max_interactions, 1),
+        max_interactions=_check_int("max_interactions", max_interactions, 1, 2**63 - 1),
         tau=tau,
         albedo=albedo,
         g=g,

@@ -14,6 +14,8 @@ Only the last layer of a stack may be infinitely thick (semi-infinite medium).
 from __future__ import annotations
 
 import math
+import numbers
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -29,16 +31,21 @@ def _where(index: int | None) -> str:
     return "layer" if index is None else f"layer {index}"
 
 
-def _check_number(name: str, value, index: int | None, allowed: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
+def _real(where: str, name: str, value, allowed: str) -> float:
+    """``value`` as a float: a real number (int, float, numpy scalar; not a bool or a
+    string), not NaN."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise ValueError(
-            f"{_where(index)}: {name} must be a number in allowed range {allowed}, got {value!r}"
-        ) from None
+            f"{where}{name} must be a number in allowed range {allowed}, got {value!r}"
+        )
+    x = float(value)
     if math.isnan(x):
-        raise ValueError(f"{_where(index)}: {name} = nan outside allowed range {allowed}")
+        raise ValueError(f"{where}{name} = nan outside allowed range {allowed}")
     return x
+
+
+def _check_number(name: str, value, index: int | None, allowed: str) -> float:
+    return _real(f"{_where(index)}: ", name, value, allowed)
 
 
 @dataclass(frozen=True, init=False)
@@ -133,12 +140,23 @@ class Layer:
                 if not (0.0 <= val < math.inf):
                     raise ValueError(f"{w}: {key} = {val} outside allowed range [0, inf)")
             mu_t = ma + ms
+            if math.isinf(mu_t):
+                raise ValueError(
+                    f"{w}: mu_a + mu_s = {ma:g} + {ms:g} overflows a float "
+                    f"(allowed: a finite sum, below {sys.float_info.max:.4g})"
+                )
             if math.isinf(d) and mu_t == 0.0:
                 raise ValueError(
                     f"{w}: a semi-infinite layer needs mu_a + mu_s > 0 "
                     "(a clear half-space is the medium below: use n_below)"
                 )
             tau = mu_t * d
+            if math.isinf(tau) and not math.isinf(d):
+                raise ValueError(
+                    f"{w}: optical depth (mu_a + mu_s) * thickness = {mu_t:g} * {d:g} overflows "
+                    f"a float (allowed: a finite product, below {sys.float_info.max:.4g}; "
+                    "thickness = inf for a semi-infinite layer)"
+                )
             a = ms / mu_t if mu_t > 0.0 else 0.0
         gg = _check_number("g", g, index, "(-1, 1)")
         nn = _check_number("n", n, index, "(0, inf)")
@@ -224,18 +242,14 @@ class Stack:
                     f"for layer {i}: optical_depth [0, inf), thickness (0, inf)"
                 )
             built.append(lay)
+        ambient = {}
         for key, val in (("n_above", n_above), ("n_below", n_below)):
-            try:
-                x = float(val)
-            except (TypeError, ValueError):
-                raise ValueError(
-                    f"{key} must be a number in allowed range (0, inf), got {val!r}"
-                ) from None
+            x = ambient[key] = _real("", key, val, "(0, inf)")
             if not 0.0 < x < math.inf:
                 raise ValueError(f"{key} = {val} outside allowed range (0, inf)")
         object.__setattr__(self, "layers", tuple(built))
-        object.__setattr__(self, "n_above", float(n_above))
-        object.__setattr__(self, "n_below", float(n_below))
+        object.__setattr__(self, "n_above", ambient["n_above"])
+        object.__setattr__(self, "n_below", ambient["n_below"])
 
     def __len__(self) -> int:
         return len(self.layers)

@@ -60,6 +60,22 @@ BAD_LAYER = [
     ({**PHYS, "n": None}, r"layer 1: n must be a number in allowed range \(0, inf\), got None"),
     ({**OPT, "albedo": "high"}, r"layer 1: albedo must be a number in allowed range \[0, 1\]"),
     ({**OPT, "optical_depth": "2x"}, r"layer 1: optical_depth must be a number .*\[0, inf\]"),
+    # numbers written as strings, and booleans, are not taken as numbers
+    ({**PHYS, "g": "0.5"}, r"layer 1: g must be a number in allowed range \(-1, 1\), got '0.5'"),
+    ({**OPT, "optical_depth": "inf"}, r"layer 1: optical_depth must be a number .*got 'inf'"),
+    ({**PHYS, "thickness": True}, r"layer 1: thickness must be a number .*\(0, inf\], got True"),
+    ({**OPT, "albedo": False}, r"layer 1: albedo must be a number .*\[0, 1\], got False"),
+    ({**PHYS, "n": np.True_}, r"layer 1: n must be a number in allowed range \(0, inf\)"),
+    # finite coefficients whose sum or optical depth overflows a float
+    (
+        {**PHYS, "mu_a": 1e308, "mu_s": 1e308},
+        r"layer 1: mu_a \+ mu_s = 1e\+308 \+ 1e\+308 overflows a float \(allowed: a finite sum",
+    ),
+    (
+        {"thickness": 1e200, "mu_a": 0.0, "mu_s": 1e200},
+        r"layer 1: optical depth \(mu_a \+ mu_s\) \* thickness = 1e\+200 \* 1e\+200 overflows "
+        r"a float \(allowed: a finite product",
+    ),
     # mixing the two parameterizations
     (
         {**PHYS, "albedo": 0.5},
@@ -170,7 +186,7 @@ def test_ambient_index_out_of_range(key, value):
 
 
 @pytest.mark.parametrize("key", ["n_above", "n_below"])
-@pytest.mark.parametrize("value", ["air", None, [1.0]], ids=repr)
+@pytest.mark.parametrize("value", ["air", "1.5", None, [1.0], True, np.bool_(True)], ids=repr)
 def test_ambient_index_not_a_number(key, value):
     with pytest.raises(ValueError, match=rf"^{key} must be a number in allowed range \(0, inf\)"):
         Stack([PHYS], **{key: value})
