@@ -11,6 +11,7 @@ import json
 import os
 import re
 import sys
+import tempfile
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -43,6 +44,11 @@ arrays are then bit-identical to an uninterrupted run. Config keys: configs/READ
 """
 
 
+#: Largest seed: ``simulation.seed``'s upper limit in :mod:`sss.config` (a test checks),
+#: so that case ``k`` of a sweep, seeded ``seed + k``, stays below 2**63.
+SEED_MAX = 2**62
+
+
 class _UsageError(Exception):
     pass
 
@@ -67,8 +73,8 @@ def _seed(text: str) -> int:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--seed must be an integer, got {text!r}") from None
-    if not 0 <= value < 2**63:
-        raise argparse.ArgumentTypeError(f"--seed = {value} outside allowed range [0, 2**63)")
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"--seed = {value} outside allowed range [0, 2**62]")
     return value
 
 
@@ -385,9 +391,16 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
     )  # fmt: skip
     done = writer.done_cases()
     todo = [c for c in plan.cases if c.index not in done]
+    any_todo = bool(todo)
     quiet = args.quiet
     if done and not quiet:
-        print(f"resuming {out}: {len(done)} of {len(plan.cases)} case(s) already done")
+        if todo:
+            print(f"resuming {out}: {len(done)} of {len(plan.cases)} case(s) already done")
+        else:
+            print(
+                f"nothing to compute: all {len(plan.cases)} case(s) already done in {out} "
+                "(--overwrite computes them again)"
+            )
     if sim.method != "monte-carlo":  # cheap models, or auto: per case, in this process
         _run_models(plan, todo, writer, quiet)
         todo = []
@@ -459,7 +472,11 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
                 more = len(plan.cases) - SUMMARY_CASES
                 print(f"  ... and {more} more case(s): all of them are in {out}")
         total_wall = float(np.nansum(col["wall_time"]))
-        print(f"wrote {out} ({len(plan.cases)} case(s), {total_wall:.2f} s simulated) and {png}")
+        verb = "wrote" if any_todo else "kept"
+        print(
+            f"{verb} {out} ({len(plan.cases)} case(s), {total_wall:.2f} s simulated) and "
+            f"wrote {png}"
+        )
     return EXIT_OK
 
 
@@ -500,26 +517,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.dry_run:
         _dry_run(plan, out)
         return EXIT_OK
-    if args.workers and args.scheduler is None:
-        import numba
-
-        limit = numba.config.NUMBA_NUM_THREADS
-        if args.workers > limit:
-            print(
-                f"error: --workers = {args.workers} outside allowed range [1, {limit}] "
-                "(numba threads on this machine; set NUMBA_NUM_THREADS to raise it)",
-                file=sys.stderr,
-            )
-            return EXIT_USAGE
-    try:  # the directories of a new output path
-        out.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        print(
-            f"error: output.path: cannot create the directory {str(out.parent)!r} "
-            f"({exc.strerror or exc}); allowed: a path whose directories exist or can be "
-            "created",
-            file=sys.stderr,
-        )
+    problem = _run_problem(args, plan, out)
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
         return EXIT_USAGE
     from .io import ResultFileConflict
 
@@ -531,12 +531,62 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # a run-time failure: a message, never a traceback
         if os.environ.get("SSS_DEBUG"):
             raise
+        journal = out.with_name(out.name + ".journal")
+        kept = (
+            f"finished cases are kept in {out}; rerun the same command to resume"
+            if out.exists() or journal.exists()
+            else f"no case was finished, nothing was written to {out}"
+        )
         print(
-            f"error: run failed: {type(exc).__name__}: {exc} (finished cases are kept in "
-            f"{out}; set SSS_DEBUG=1 for the traceback)",
+            f"error: run failed: {type(exc).__name__}: {exc} ({kept}; set SSS_DEBUG=1 for "
+            "the traceback)",
             file=sys.stderr,
         )
         return EXIT_FAILURE
+
+
+def _run_problem(args, plan, out: Path) -> str | None:
+    """What makes a valid config unrunnable here (a usage error), or None: more threads
+    than numba has, or an output directory that cannot be created or written in. The
+    message names the option or config key, as the config's own messages do."""
+    given = {item.split("=", 1)[0].strip() for item in _overrides(args)}
+
+    def problem(key: str, what: str, allowed: str) -> str:
+        cli = " [value from the command line]" if key in given else ""
+        return f"{plan.source}: {key}: {what} (allowed: {allowed}){cli}"
+
+    if args.scheduler is None and (args.workers or plan.simulation.threads):
+        import numba
+
+        limit = numba.config.NUMBA_NUM_THREADS
+        allowed = (
+            f"[1, {limit}], the numba threads of this machine; set NUMBA_NUM_THREADS to raise it"
+        )
+        if args.workers and args.workers > limit:
+            return f"--workers = {args.workers} outside allowed range {allowed}"
+        if not args.workers and plan.simulation.threads > limit:
+            return problem(
+                "simulation.threads", f"{plan.simulation.threads} is out of range", allowed
+            )
+    try:  # the directories of a new output path
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return problem(
+            "output.path",
+            f"cannot create the directory {str(out.parent)!r} ({exc.strerror or exc})",
+            "a path whose directories exist or can be created",
+        )
+    try:  # and that a file can be made there (the journal comes first)
+        fd, probe = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".probe", dir=out.parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        return problem(
+            "output.path",
+            f"cannot write in the directory {str(out.parent)!r} ({exc.strerror or exc})",
+            "a path in a directory this user can write in",
+        )
+    return None
 
 
 if __name__ == "__main__":

@@ -83,6 +83,11 @@ from .fresnel import critical_angle, reflectance
 from .result import NEE_ORDER_FIELDS, NEE_TABLE_FIELDS, TABLE_FIELDS, TOTAL_FIELDS, Result
 from .stack import Layer, Stack
 
+try:  # POSIX; elsewhere a writer takes no lock
+    import fcntl
+except ImportError:  # pragma: no cover
+    fcntl = None  # type: ignore[assignment]
+
 if TYPE_CHECKING:
     import xarray
 
@@ -351,6 +356,45 @@ def _ledger_spec(key: str) -> _Spec:
 
 # ---------------------------------------------------------------------------------------
 # small helpers
+
+
+def _flat(value: Any, prefix: str, out: dict[str, Any]) -> dict[str, Any]:
+    """Dotted key -> value of nested TOML tables and arrays of tables."""
+    if isinstance(value, dict):
+        for key, val in value.items():
+            _flat(val, f"{prefix}.{key}" if prefix else str(key), out)
+    elif isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
+        for k, val in enumerate(value):
+            _flat(val, f"{prefix}.{k}", out)
+    else:
+        out[prefix] = value
+    return out
+
+
+def _config_diff(old: str, new: str, limit: int = 5) -> str:
+    """The keys whose values differ between two resolved configs (TOML texts), e.g.
+    ``"simulation.seed: 5 in the file, 99 now"``, at most ``limit`` of them."""
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        import tomli as tomllib
+
+    try:
+        a, b = _flat(tomllib.loads(old), "", {}), _flat(tomllib.loads(new), "", {})
+    except tomllib.TOMLDecodeError:
+        return "config_toml differs"
+    missing = object()
+    keys = [k for k in dict.fromkeys([*a, *b]) if a.get(k, missing) != b.get(k, missing)]
+    if not keys:
+        return "config_toml differs (only in its text)"
+
+    def show(v: Any) -> str:
+        return "absent" if v is missing else json.dumps(v, default=str)
+
+    parts = [f"{k}: {show(a.get(k, missing))} in the file, {show(b.get(k, missing))} now"
+             for k in keys[:limit]]  # fmt: skip
+    more = f"; and {len(keys) - limit} more key(s)" if len(keys) > limit else ""
+    return "; ".join(parts) + more
 
 
 def _fsync_file(path: Path) -> None:
@@ -1206,12 +1250,62 @@ class ResultWriter:
         self._stage_handles: dict[str, h5py.Dataset] = {}
         self._stage_by_path: dict[str, str] = {}
         self._stage_failed = False  # once it failed, the journal serves to the end
+        self._lock_fd: int | None = None
+        self.lock_path = self.path.with_name(self.path.name + ".lock")
         if not self._read_only:
-            self._cleanup_strays()
-        if not overwrite:
+            self._lock()
+            try:
+                self._cleanup_strays()
+                if not overwrite:
+                    self._resume()
+            except BaseException:
+                self._unlock()
+                raise
+        elif not overwrite:
             self._resume()
 
     # -- setup ----------------------------------------------------------------------
+
+    def _lock(self) -> None:
+        """Take the exclusive lock ``<path>.lock`` for this writer's lifetime (until
+        :meth:`close`), so that a second run writing the same file is refused up front.
+
+        An advisory ``flock``: released by the operating system when the process dies,
+        however it dies, so a killed run never leaves a stale lock. Where the file system
+        does not support it, the writer goes on without a lock.
+        """
+        if fcntl is None:
+            return
+        while True:
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise ResultFileConflict(
+                    f"{self.path} is being written by another run (it holds {self.lock_path}); "
+                    "wait for that run to finish, or choose another --out"
+                ) from None
+            except OSError:  # no flock on this file system
+                os.close(fd)
+                return
+            try:  # a writer that closed meanwhile removed the file it locked: lock anew
+                if os.fstat(fd).st_ino == os.stat(self.lock_path).st_ino:
+                    self._lock_fd = fd
+                    return
+            except FileNotFoundError:
+                pass
+            os.close(fd)
+
+    def _unlock(self) -> None:
+        fd, self._lock_fd = self._lock_fd, None
+        if fd is None:
+            return
+        try:
+            self.lock_path.unlink()  # before the lock is released: see _lock
+        except OSError:
+            pass
+        os.close(fd)
 
     def _cleanup_strays(self) -> None:
         for stray in (self.tmp_path, self.stage_path):  # left by a kill before a replace
@@ -1233,7 +1327,10 @@ class ResultWriter:
                     f"writes {FORMAT_VERSION!r}; use --overwrite or another --out"
                 )
             if str(attrs["config_toml"]) != self.config_toml:
-                raise self._conflict(f"the existing file {self.path}", "config_toml differs")
+                raise self._conflict(
+                    f"the existing file {self.path}",
+                    _config_diff(str(attrs["config_toml"]), self.config_toml),
+                )
             if int(attrs["n_cases"]) != self.n_cases:
                 raise self._conflict(
                     f"the existing file {self.path}",
@@ -1258,7 +1355,10 @@ class ResultWriter:
         if str(meta.get("format_version")) != FORMAT_VERSION:
             return f"format_version {meta.get('format_version')!r}, not {FORMAT_VERSION!r}"
         if str(meta.get("config_sha256")) != self._config_sha:
-            return "config_toml differs"
+            old = meta.get("config_toml")
+            if old is None:
+                return "config_toml differs"
+            return _config_diff(str(old), self.config_toml)
         if meta.get("n_cases") != self.n_cases:
             return f"{meta.get('n_cases')} cases, not {self.n_cases}"
         if str(meta.get("length_unit")) != self.length_unit:
@@ -1418,6 +1518,7 @@ class ResultWriter:
         try:
             self._close_journal()
             self._drop_stage()
+            self._unlock()
         except Exception:  # noqa: BLE001 (interpreter shutdown)
             pass
 
@@ -1664,6 +1765,12 @@ class ResultWriter:
         if self._read_only:
             self._closed = True
             return
+        try:
+            self._close_files()
+        finally:
+            self._unlock()
+
+    def _close_files(self) -> None:
         if self._stage is not None:  # the staging file becomes the main file
             f = self._stage
             self._finish(f, self._stage_handles, self._stage_by_path)

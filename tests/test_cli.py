@@ -180,10 +180,12 @@ def test_run_resume_conflict_and_overwrite(tmp_path):
     # same command again: nothing to compute, the file is kept
     p = _cli(str(cfg), "--out", str(out))
     assert p.returncode == 0 and "2 of 2" not in p.stdout
-    assert "already done" in p.stdout
-    # a different config is refused, not mixed in
+    assert "nothing to compute: all 1 case(s) already done" in p.stdout
+    assert f"kept {out}" in p.stdout
+    # a different config is refused, not mixed in; the message names what differs
     p = _cli(str(cfg), "--out", str(out), "--seed", "99")
     assert p.returncode == 2 and "--overwrite" in p.stderr and "Traceback" not in p.stderr
+    assert "(simulation.seed: 5 in the file, 99 now)" in p.stderr
     assert out.read_bytes() == first
     p = _cli(str(cfg), "--out", str(out), "--seed", "99", "--overwrite", "--quiet")
     assert p.returncode == 0 and p.stdout == ""
@@ -260,9 +262,13 @@ def test_runtime_failure_exits_1_without_traceback(tmp_path, monkeypatch, capsys
 
     monkeypatch.setattr("sss.engine.run_many", boom)
     monkeypatch.delenv("SSS_DEBUG", raising=False)
-    assert main([str(cfg), "--out", str(tmp_path / "f.h5"), "--quiet"]) == 1
+    out = tmp_path / "f.h5"
+    assert main([str(cfg), "--out", str(out), "--quiet"]) == 1
     err = capsys.readouterr().err
     assert "kernel exploded" in err and "Traceback" not in err
+    # it failed before any case was finished: it says so, and promises no file
+    assert f"no case was finished, nothing was written to {out}" in err
+    assert "kept in" not in err and not out.exists()
 
 
 def test_next_event_tables_are_stored(tmp_path):
@@ -359,3 +365,56 @@ def test_plain_progress_lines_within_a_long_case(tmp_path, monkeypatch, capsys):
     assert lines, err
     assert all(" of 1.4e+06 photons (" in line and "ETA" in line for line in lines)
     assert "case 1/1 done" in err
+
+
+def test_too_many_threads_and_unwritable_output_exit_2(tmp_path, monkeypatch, capsys):
+    """Usage errors that only the machine reveals are found before anything runs: more
+    threads than numba has (from the config or --set), and an output directory this user
+    cannot write in (an attempt to make a file there fails)."""
+    import numba
+
+    cfg = _write(tmp_path, SMALL)
+    limit = numba.config.NUMBA_NUM_THREADS
+    out = tmp_path / "t.h5"
+    assert main([str(cfg), "--out", str(out), "--set", f"simulation.threads={limit + 1}"]) == 2
+    err = capsys.readouterr().err
+    assert f"simulation.threads: {limit + 1} is out of range (allowed: [1, {limit}]" in err
+    assert "[value from the command line]" in err and "Traceback" not in err
+    assert not out.exists()
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr("tempfile.mkstemp", refuse)
+    assert main([str(cfg), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"output.path: cannot write in the directory {str(tmp_path)!r}" in err
+    assert "(Permission denied)" in err and "allowed: " in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == [cfg]
+
+
+def test_seed_limit_of_the_option_is_the_configs():
+    from sss.cli import SEED_MAX
+    from sss.config import SCHEMA
+
+    spec = next(k for k in SCHEMA if (k.section, k.name) == ("simulation", "seed"))
+    assert spec.hi == SEED_MAX
+
+
+def test_second_run_on_the_same_output_is_refused_while_the_first_runs(tmp_path, capsys):
+    """One writer per file: a run whose output another run is writing exits 2 at once
+    (the lock of the first), and the first run's file is not touched."""
+    from sss.io import ResultWriter
+
+    cfg = _write(tmp_path, SMALL)
+    out = tmp_path / "busy.h5"
+    holder = ResultWriter(out, "x = 1\n", 1)  # stands for a run in progress
+    try:
+        assert main([str(cfg), "--out", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert f"{out} is being written by another run" in err and "Traceback" not in err
+        assert not out.exists()
+    finally:
+        holder.close()
+    assert main([str(cfg), "--out", str(out), "--quiet", "--overwrite"]) == 0
+    assert load(out).done.all() and not out.with_name(out.name + ".lock").exists()

@@ -292,8 +292,13 @@ def _assert_resumes_with(path: Path, expected: set[int], n: int = 4) -> None:
 
 def _kill(w: ResultWriter) -> None:
     """Drop a writer as a kill would: no close(), no final rebuild (only the journal and
-    the staging file closed; the staging file is left behind, as a kill leaves it)."""
+    the staging file closed; the staging file is left behind, as a kill leaves it; the
+    lock released by the operating system, its file left behind)."""
     w._close_journal()
+    if w._lock_fd is not None:
+        os.close(w._lock_fd)
+        w._lock_fd = None
+        assert w.lock_path.exists()
     if w._stage is not None:
         w._stage.close()
         w._stage = None
@@ -380,7 +385,8 @@ def test07_conflicts_and_overwrite(tmp_path):
     path = tmp_path / "r.h5"
     with ResultWriter(path, CONFIG, 4) as w:
         commit_case(w, 0)
-    with pytest.raises(ResultFileConflict, match="different config.*--overwrite"):
+    with pytest.raises(ResultFileConflict, match=r"different config \(config_toml differs "
+                       r"\(only in its text\)\).*--overwrite"):  # fmt: skip
         ResultWriter(path, CONFIG + "# changed\n", 4)
     with pytest.raises(ResultFileConflict):
         ResultWriter(path, CONFIG, 5)
@@ -891,3 +897,30 @@ def test18_file_of_format_1_loads_and_is_not_resumed(tmp_path):
         assert np.array_equal(a.brdf, b.brdf) and np.array_equal(a.R_direct, b.R_direct)
     with pytest.raises(ResultFileConflict, match="format_version '1'.*--overwrite"):
         ResultWriter(path, CONFIG, 3)
+
+
+def test_one_writer_per_file_a_stale_lock_does_not_block(tmp_path):
+    """A second writer of the same file is refused while the first is open (before it
+    touches anything); after close() the lock file is gone. A lock file left by a killed
+    run (no process holds its lock) does not block a new writer."""
+    path = tmp_path / "r.h5"
+    w = ResultWriter(path, CONFIG, 2)
+    with pytest.raises(ResultFileConflict, match="is being written by another run"):
+        ResultWriter(path, CONFIG, 2, overwrite=True)
+    w.close()
+    assert not w.lock_path.exists()
+    w.lock_path.write_text("")  # as a kill leaves it
+    w2 = ResultWriter(path, CONFIG, 2)
+    w2.close()
+    assert not w2.lock_path.exists()
+
+
+def test_conflict_message_names_the_keys_that_differ(tmp_path):
+    path = tmp_path / "r.h5"
+    old = "[simulation]\nseed = 1\nphotons = 100\n\n[[layer]]\ng = 0.5\n"
+    with ResultWriter(path, old, 1) as w:
+        commit_case(w, 0)
+    new = old.replace("seed = 1", "seed = 2").replace("g = 0.5", "g = 0.9")
+    msg = r"\(simulation\.seed: 1 in the file, 2 now; layer\.0\.g: 0\.5 in the file, 0\.9 now\)"
+    with pytest.raises(ResultFileConflict, match=msg):
+        ResultWriter(path, new, 1)
