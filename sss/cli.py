@@ -472,11 +472,8 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
                 more = len(plan.cases) - SUMMARY_CASES
                 print(f"  ... and {more} more case(s): all of them are in {out}")
         total_wall = float(np.nansum(col["wall_time"]))
-        verb = "wrote" if any_todo else "kept"
-        print(
-            f"{verb} {out} ({len(plan.cases)} case(s), {total_wall:.2f} s simulated) and "
-            f"wrote {png}"
-        )
+        what = f"{out} ({len(plan.cases)} case(s), {total_wall:.2f} s simulated)"
+        print(f"wrote {what} and {png}" if any_todo else f"kept {what}; wrote {png}")
     return EXIT_OK
 
 
@@ -545,6 +542,35 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_FAILURE
 
 
+def _memory_need(plan) -> int:
+    """Bytes a run of the plan needs at least (:func:`sss.engine.memory_floor`)."""
+    from .engine import memory_floor
+
+    sim = plan.simulation
+    return memory_floor(
+        sim.theta_o_bins, sim.phi_bins, sim.max_order, max(len(c.stack) for c in plan.cases),
+        len(sim.theta_i), sim.estimator == "next-event",
+    )  # fmt: skip
+
+
+def _memory_available() -> int | None:
+    """Bytes of memory this process may use: the machine's, or its control group's limit
+    where that is lower; None where neither can be read."""
+    try:
+        have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        have = None
+    for limit_file in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            text = Path(limit_file).read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit():
+            have = int(text) if have is None else min(have, int(text))
+        break
+    return have
+
+
 def _run_problem(args, plan, out: Path) -> str | None:
     """What makes a valid config unrunnable here (a usage error), or None: more threads
     than numba has, or an output directory that cannot be created or written in. The
@@ -568,6 +594,16 @@ def _run_problem(args, plan, out: Path) -> str | None:
             return problem(
                 "simulation.threads", f"{plan.simulation.threads} is out of range", allowed
             )
+    need, have = _memory_need(plan), _memory_available()
+    if have is not None and need > have:
+        sim = plan.simulation
+        return problem(
+            "simulation.theta_o_bins",
+            f"tables of {sim.theta_o_bins} x {sim.phi_bins} bins and {sim.max_order} orders "
+            f"need at least {need / 2**30:.3g} GiB of memory to run, this machine has "
+            f"{have / 2**30:.3g} GiB",
+            "theta_o_bins x phi_bins x (max_order + 4) small enough to fit in memory",
+        )
     try:  # the directories of a new output path
         out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

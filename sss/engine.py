@@ -54,7 +54,9 @@ GROUP_CHUNKS = 64
 #: Chunks per parallel kernel call (any value gives the same tallies): at least
 #: ``BATCH_CHUNKS``, and up to ``BATCH_CHUNKS_MAX`` while their tally slots take at most
 #: ``BATCH_BYTES``. Fewer, larger calls cost less Python between them; in a batch run
-#: that stores results while the kernel runs, each call also waits for the GIL.
+#: that stores results while the kernel runs, each call also waits for the GIL. Tables so
+#: large that ``BATCH_CHUNKS`` slots exceed ``BATCH_BYTES`` get fewer chunks a call, but
+#: at least one per numba thread.
 BATCH_CHUNKS = 64
 BATCH_CHUNKS_MAX = 128
 BATCH_BYTES = 16 << 20
@@ -413,10 +415,50 @@ def _run_chunks(
 _RUN_BATCHES = 16
 
 
+def tally_bytes(
+    theta_o_bins: int, phi_bins: int, max_order: int, n_layers: int, nee: bool = False
+) -> int:
+    """Bytes of one chunk's (or one group's) tally arrays, :meth:`RunPlan.empty_tally`."""
+    o, p, k = theta_o_bins, phi_bins, max_order
+    cells = (8 + 2 * k) * o * p + kernel.N_SCALARS + 2 * n_layers
+    cells += (8 + 2 * k) * o * p if nee else 8 + 2
+    return 8 * cells
+
+
+def _slot_bytes(plan: RunPlan) -> int:
+    return tally_bytes(plan.theta_o_bins, plan.phi_bins, plan.max_order, plan.tau.size, plan.nee)
+
+
+def _batch_chunks(slot_bytes: int) -> int:
+    """Chunks per parallel kernel call for tally slots of ``slot_bytes`` (see
+    :data:`BATCH_CHUNKS`)."""
+    fit = BATCH_BYTES // slot_bytes
+    if fit >= BATCH_CHUNKS:
+        return min(BATCH_CHUNKS_MAX, fit)
+    return max(fit, numba.config.NUMBA_NUM_THREADS)
+
+
 def _batch_size(plan: RunPlan) -> int:
-    """Chunks per parallel kernel call (see :data:`BATCH_CHUNKS`)."""
-    slot_bytes = sum(a.nbytes for a in plan.empty_tally(1))
-    return max(BATCH_CHUNKS, min(BATCH_CHUNKS_MAX, BATCH_BYTES // slot_bytes))
+    """Chunks per parallel kernel call of ``plan``."""
+    return _batch_chunks(_slot_bytes(plan))
+
+
+def memory_floor(
+    theta_o_bins: int,
+    phi_bins: int,
+    max_order: int,
+    n_layers: int,
+    n_angles: int,
+    nee: bool = False,
+) -> int:
+    """Bytes a run of one case needs at least, whatever its photon count: the tally
+    slots of one parallel call (at least one per numba thread), the group being summed
+    and the running sum of each angle, and the result's tables (about one tally per
+    angle). Sweeps and large runs hold a few more; so this is a lower bound, used to
+    refuse a table layout that cannot fit in memory before anything runs.
+    """
+    slot = tally_bytes(theta_o_bins, phi_bins, max_order, n_layers, nee)
+    return slot * (_batch_chunks(slot) + 1 + 2 * n_angles)
 
 
 def run_many(

@@ -97,6 +97,11 @@ class InProcessExecutor:
 
     #: Chunks run between two hand-backs of finished jobs.
     WAVE_CHUNKS = 512
+    #: At most this many bytes of group tallies started in one wave (large tables: fewer
+    #: cases a wave, so that a sweep's memory does not grow with its table size times
+    #: ``WAVE_CHUNKS``); a wave holds at least one chunk. The waves do not change the
+    #: tallies.
+    WAVE_BYTES = 128 << 20
 
     def run(
         self, jobs: Sequence[Job], progress: Callable[[int], None] | None = None
@@ -126,7 +131,7 @@ class InProcessExecutor:
         When the caller stops early (an exception, Ctrl-C), the worker stops after its
         current parallel batch.
         """
-        from .engine import run_many
+        from .engine import _slot_bytes, run_many
 
         size = self.WAVE_CHUNKS
 
@@ -135,12 +140,18 @@ class InProcessExecutor:
             and the jobs whose last chunk each wave holds."""
             wave: list[tuple[int, int, int]] = []
             ends: list[int] = []
+            held = 0  # bytes of the group tallies the wave has started
             for i, job in enumerate(jobs):
+                slot = _slot_bytes(job.plan)
                 for t, j in job.groups:
-                    for c in job.plan.group_chunks(j):
-                        if len(wave) == size:
+                    for k, c in enumerate(job.plan.group_chunks(j)):
+                        if wave and (
+                            len(wave) == size or (k == 0 and held + slot > self.WAVE_BYTES)
+                        ):
                             yield wave, ends
-                            wave, ends = [], []
+                            wave, ends, held = [], [], 0
+                        if k == 0 or not wave:
+                            held += slot
                         wave.append((i, t, c))
                 ends.append(i)
             if wave or ends:

@@ -393,6 +393,23 @@ def test_too_many_threads_and_unwritable_output_exit_2(tmp_path, monkeypatch, ca
     assert list(tmp_path.iterdir()) == [cfg]
 
 
+def test_tables_that_cannot_fit_in_memory_exit_2(tmp_path, monkeypatch, capsys):
+    """The table layout's least memory need (sss.engine.memory_floor) above what this
+    machine has is a usage error before anything runs; the machine's memory is read."""
+    from sss import cli
+
+    have = cli._memory_available()
+    assert have is None or have > 2**20
+    cfg = _write(tmp_path, SMALL)
+    monkeypatch.setattr(cli, "_memory_available", lambda: 2**20)  # 1 MiB
+    out = tmp_path / "m.h5"
+    assert main([str(cfg), "--out", str(out), "--set", "simulation.phi_bins=90"]) == 2
+    err = capsys.readouterr().err
+    assert "simulation.theta_o_bins: tables of 6 x 90 bins and 3 orders need at least" in err
+    assert "this machine has 0.000977 GiB (allowed: theta_o_bins x phi_bins" in err
+    assert "Traceback" not in err and not out.exists()
+
+
 def test_seed_limit_of_the_option_is_the_configs():
     from sss.cli import SEED_MAX
     from sss.config import SCHEMA

@@ -232,3 +232,54 @@ def test_split_cases_are_cut_into_consecutive_parts():
         assert sum(job.photons for job in jobs) == plan.photons * plan.theta_i.size
     whole = split_jobs([(0, big), (1, small)], 2)
     assert [job.groups for job in whole] == [tuple(big.groups()), tuple(small.groups())]
+
+
+def test_large_tables_make_smaller_batches_and_waves_with_the_same_bits(monkeypatch):
+    """Tally sizes: the planning arithmetic equals the arrays; tables too large for
+    ``BATCH_CHUNKS`` slots in ``BATCH_BYTES`` get fewer chunks a call (at least one a
+    thread), and the waves of a sweep stop at ``WAVE_BYTES`` of group tallies. Neither
+    changes a bit of the tallies."""
+    import numba
+
+    from sss import engine
+
+    slab = Stack([Layer(optical_depth=1.0, albedo=0.9, g=0.5, n=1.4)])
+    for est in ("binned", "next-event"):
+        p = plan_run(slab, [0.0, 30.0], 10, 1, theta_o_bins=7, phi_bins=5, max_order=4,
+                     estimator=est)  # fmt: skip
+        assert engine._slot_bytes(p) == sum(a.nbytes for a in p.empty_tally(1))
+    big = plan_run(slab, [0.0], 10, 1, theta_o_bins=200, phi_bins=100, max_order=20)
+    slot = engine._slot_bytes(big)
+    assert engine.BATCH_CHUNKS * slot > engine.BATCH_BYTES
+    size = engine._batch_size(big)
+    assert size >= numba.config.NUMBA_NUM_THREADS
+    assert size == numba.config.NUMBA_NUM_THREADS or size * slot <= engine.BATCH_BYTES
+    assert engine.memory_floor(200, 100, 20, 1, 1) >= slot * (size + 3)
+
+    jobs = _jobs(5)  # 3 chunks a job, 15 in all
+    want = {}
+    for wave in InProcessExecutor(2).run_waves(jobs):
+        want.update({job.case_index: tallies for job, tallies, _ in wave})
+    monkeypatch.setattr(InProcessExecutor, "WAVE_BYTES", 2 * engine._slot_bytes(jobs[0].plan))
+    calls = _count_calls(monkeypatch, "run_many")
+    got = {}
+    for wave in InProcessExecutor(2).run_waves(jobs):
+        got.update({job.case_index: tallies for job, tallies, _ in wave})
+    assert calls["n"] == 3  # two jobs (two groups) a wave
+    for k in range(5):
+        assert_same_tallies(got[k], want[k])
+
+
+def _count_calls(monkeypatch, name: str) -> dict:
+    """Count the calls of ``sss.engine.<name>``."""
+    from sss import engine
+
+    calls = {"n": 0}
+    real = getattr(engine, name)
+
+    def counted(*args, **kwargs):
+        calls["n"] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(engine, name, counted)
+    return calls
