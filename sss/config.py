@@ -25,7 +25,7 @@ import itertools
 import math
 import re
 import sys
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -309,8 +309,9 @@ SCHEMA: tuple[KeySpec, ...] = (
             'Case labels such as `["R", "G", "B"]`, zipped with the parameters named in '
             "`zip_with_channel` (in zip mode: with every list)."),
     KeySpec("sweep", "zip_with_channel", "paths", (),
-            "Grid mode: parameter paths walked together with `channel`; that group is "
-            "crossed with the other lists."),
+            "Grid mode only: parameter paths walked together with `channel`; that group is "
+            "crossed with the other lists. An error in zip mode, where `channel` is walked "
+            "with every list anyway."),
     # [output]
     KeySpec("output", "path", "path", STEM_DEFAULT,
             "Result file, relative to the working directory; missing directories are "
@@ -339,6 +340,10 @@ SHIPPED_CONFIGS: tuple[tuple[str, str], ...] = (
     ("validation_giovanelli.toml", "Giovanelli semi-infinite medium, n = 1.5 (MCML Table 6.2)"),
     ("sweep_albedo_g.toml", "grid sweep: albedo x g of a semi-infinite medium (15 cases)"),
     ("sweep_thickness.toml", "thickness sweep on a log scale (7 cases)"),
+)
+#: Prior configs of ``run_sim.py infer`` shipped under ``configs/`` (listed in the reference).
+SHIPPED_PRIOR_CONFIGS: tuple[tuple[str, str], ...] = (
+    ("infer/albedo_prior.toml", "albedo of a semi-infinite layer (g = 0.5, n = 1.4), two angles"),
 )
 
 
@@ -570,6 +575,61 @@ def _is_inf_string(value: Any) -> bool:
     return isinstance(value, str) and value.strip().lower() in ("inf", "+inf", "infinity")
 
 
+_CANONICAL_INDEX = re.compile(r"0|[1-9][0-9]*")
+_INTEGER_TEXT = re.compile(r"[+-]?[0-9]+")
+
+
+def _check_layer_index(
+    text: str, n_layers: int, spelled: Callable[[int], str], note: str = ""
+) -> tuple[int | None, str, str]:
+    """Check the layer index ``I`` of a ``layer.I.KEY`` path.
+
+    Only the canonical spelling is accepted (ASCII digits, no sign, no leading zeros), so one
+    parameter has one path: ``"layer.00.g"`` and ``"layer.0.g"`` cannot both be swept, and
+    the stored labels name the parameter one way.
+
+    Parameters
+    ----------
+    text : str
+        The index as written.
+    n_layers : int
+        Number of layers of the config.
+    spelled : callable
+        Maps an index to the canonical spelling of the whole path (for the hint).
+    note : str
+        Appended to the out-of-range message.
+
+    Returns
+    -------
+    index : int or None
+        The index, or None when it is not accepted.
+    what, allowed : str
+        The problem and the allowed values (empty when accepted).
+    """
+    rng = f"0..{n_layers - 1}" if n_layers else "no layers defined"
+    if _CANONICAL_INDEX.fullmatch(text):
+        idx = int(text)
+        if idx < n_layers:
+            return idx, "", ""
+        return (
+            None,
+            f"layer index {idx} out of range, the config has {n_layers} layer(s){note}",
+            rng,
+        )
+    if _INTEGER_TEXT.fullmatch(text) and int(text) >= 0:
+        return (
+            None,
+            f"layer index {text!r} must be written without sign or leading zeros: "
+            f"{spelled(int(text))}",
+            f"{rng}, written without sign or leading zeros",
+        )
+    return (
+        None,
+        f"layer index {text!r} must be a non-negative integer (0 is the top layer)",
+        rng,
+    )
+
+
 def _sweep_key(name: str) -> str:
     """How a key of ``[sweep]`` is named in messages: ``sweep.mode``, ``sweep."layer.0.g"``."""
     return f"sweep.{name}" if name in _SWEEP_RESERVED else f'sweep."{name}"'
@@ -781,9 +841,27 @@ def _sweep_candidates(n_layers: int) -> list[str]:
 
 
 def _sweep_target(
-    name: str, n_layers: int, problems: _Problems
+    name: str, n_layers: int, problems: _Problems, swept_names: Iterable[str] = ()
 ) -> tuple[KeySpec, int | None] | None:
-    """Resolve a sweep (or override) parameter path to its schema row and layer index."""
+    """Resolve a sweep parameter path to its schema row and layer index.
+
+    Parameters
+    ----------
+    name : str
+        The path, e.g. ``"layer.0.g"``.
+    n_layers : int
+        Number of layers of the config.
+    problems : _Problems
+        Where problems are reported.
+    swept_names : iterable of str
+        Every key of ``[sweep]`` (to say when a misspelt index names a swept parameter).
+
+    Returns
+    -------
+    tuple or None
+        ``(spec, layer index or None)``, or None after reporting a problem.
+    """
+    swept_names = set(swept_names)
     key = _sweep_key(name)
     parts = name.split(".")
     sweepable_paths = "layer.I.KEY, " + ", ".join(
@@ -813,16 +891,15 @@ def _sweep_target(
             return None
     if parts[0] == _L and len(parts) == 3:
         idx_text, pname = parts[1], parts[2]
-        if not idx_text.isdigit():
-            problems.add(key, f"layer index {idx_text!r} is not a number", sweepable_paths)
-            return None
-        idx = int(idx_text)
-        if idx >= n_layers:
-            problems.add(
-                key,
-                f"layer index {idx} out of range, the config has {n_layers} layer(s)",
-                f"0..{n_layers - 1}" if n_layers else "no layers defined",
-            )
+        idx, what, allowed = _check_layer_index(
+            idx_text, n_layers, lambda i: f'"layer.{i}.{pname}"'
+        )
+        if idx is None:
+            numeric = _INTEGER_TEXT.fullmatch(idx_text) is not None
+            canonical = f"layer.{int(idx_text)}.{pname}" if numeric else name
+            if canonical != name and canonical in swept_names:
+                what += ", which is also swept: one list per parameter"
+            problems.add(key, what, allowed)
             return None
         spec = _SPECS[_L].get(pname)
         if spec is not None and spec.sweepable:
@@ -846,6 +923,13 @@ def _expand_values(name: str, value: Any, problems: _Problems) -> list[Any] | No
     if isinstance(value, list):
         if not value:
             problems.add(key, "empty sweep list", allowed)
+            return None
+        if len(value) > MAX_CASES:
+            problems.add(
+                key,
+                f"has {len(value)} values, more than the {MAX_CASES} cases a config may expand to",
+                f"1 to {MAX_CASES} values",
+            )
             return None
         return list(value)
     if isinstance(value, dict):
@@ -876,15 +960,28 @@ def _expand_values(name: str, value: Any, problems: _Problems) -> list[Any] | No
         start, stop, count = args
         if isinstance(count, float) and count.is_integer():
             count = int(count)
+        count_allowed = f"integer count in [1, {MAX_CASES}], the most cases a config may have"
         if not isinstance(count, int) or count < 1:
             problems.add(
-                f"{key}.{how}",
-                f"count must be an integer >= 1, got {count!r}",
-                "integer count >= 1",
+                f"{key}.{how}", f"count must be an integer >= 1, got {count!r}", count_allowed
             )
             return None
+        if count > MAX_CASES:  # checked before numpy builds the array
+            problems.add(f"{key}.{how}", f"count {count} is out of range", count_allowed)
+            return None
         fn = np.linspace if how == "linspace" else np.logspace
-        return [float(x) for x in fn(float(start), float(stop), count)]
+        with np.errstate(all="ignore"):  # overflow is reported below, not warned about
+            values = fn(float(start), float(stop), count)
+        if not np.all(np.isfinite(values)):
+            if how == "logspace":
+                what = f"10**{_fmt(max(start, stop))} overflows a float"
+                limit = f"exponents below {math.log10(sys.float_info.max):.2f}"
+            else:
+                what = "stop - start overflows a float"
+                limit = f"|stop - start| below {sys.float_info.max:.4g}"
+            problems.add(f"{key}.{how}", what, f"start, stop with {limit}")
+            return None
+        return [float(x) for x in values]
     problems.add(key, f"must be a list or a table, got {_describe(value)}", allowed)
     return None
 
@@ -929,7 +1026,7 @@ def _validate_sweep(raw: Any, n_layers: int, problems: _Problems) -> _Sweep:
             if name == "channel" and sw.channel is not None:
                 sw.order.append("channel")
             continue
-        target = _sweep_target(name, n_layers, problems)
+        target = _sweep_target(name, n_layers, problems, raw)
         values = _expand_values(name, value, problems)
         if target is None or values is None:
             continue
@@ -956,7 +1053,21 @@ def _validate_sweep(raw: Any, n_layers: int, problems: _Problems) -> _Sweep:
         # spreads are written out: the resolved text must not depend on how lists were made
         sw.resolved[name] = [_to_toml(spec, x) for x in norm]
 
+    if not any(name not in _SWEEP_RESERVED for name in raw) and "channel" not in raw:
+        given = ", ".join(_sweep_key(k) for k in raw)
+        problems.add(
+            "sweep",
+            f"empty sweep: no parameter lists{f' (only {given})' if given else ''}",
+            'one or more "PATH" = [values] entries, e.g. "layer.0.g" = [0.0, 0.5], '
+            "or no [sweep] table for a single scene",
+        )
     # channel / zip_with_channel consistency
+    if sw.mode == "zip" and sw.zip_with:
+        problems.add(
+            "sweep.zip_with_channel",
+            'only used in mode = "grid": in mode = "zip" channel is walked with every list',
+            'leave zip_with_channel out in mode = "zip", or mode = "grid"',
+        )
     if sw.zip_with and sw.channel is None and "channel" not in raw:
         problems.add(
             "sweep.zip_with_channel", "needs a sweep.channel list", 'e.g. channel = ["R", "G", "B"]'
@@ -1036,6 +1147,33 @@ def _parse_override_value(text: str) -> Any:
     return parsed["v"] if list(parsed) == ["v"] else text
 
 
+_SET_EXAMPLES = {
+    "simulation": "simulation.photons=1000",
+    "stack": "stack.n_above=1.33",
+    "output": 'output.path="results/run.h5"',
+}
+
+
+def _override_parts(name: str) -> list[str]:
+    """The parts of a ``--set`` key.
+
+    The key is read as a TOML dotted key, so quoted parts are allowed and name one part
+    (``sweep."layer.0.g"``, the form used in messages); a key that is not valid TOML is split
+    at its dots.
+    """
+    try:
+        node: Any = tomllib.loads(f"{name} = 0")
+    except tomllib.TOMLDecodeError:
+        return name.split(".")
+    parts: list[str] = []
+    while isinstance(node, dict) and len(node) == 1:
+        ((part, node),) = node.items()
+        parts.append(part)
+    if node != 0 or isinstance(node, bool) or not parts:
+        return name.split(".")
+    return parts
+
+
 def _apply_overrides(
     raw: dict[str, Any], overrides: Iterable[str], problems: _Problems
 ) -> dict[str, str]:
@@ -1046,6 +1184,8 @@ def _apply_overrides(
     """
     applied: dict[str, str] = {}
     allowed = "simulation.KEY, stack.KEY, output.KEY, layer.I.KEY, sweep.KEY"
+    layer_keys = "layer.I.KEY with KEY one of " + ", ".join(_SPECS[_L])
+    sweep_keys = 'sweep.mode, sweep.channel, sweep.zip_with_channel, sweep.PATH (sweep."PATH")'
     for item in overrides:
         if "=" not in item:
             problems.add(f"--set {item!r}", "expected KEY=VALUE", allowed)
@@ -1053,45 +1193,91 @@ def _apply_overrides(
         name, _, text = item.partition("=")
         name = name.strip()
         value = _parse_override_value(text.strip())
-        parts = name.split(".")
-        if parts[0] in ("simulation", "stack", "output") and len(parts) == 2:
-            table = raw.setdefault(parts[0], {})
-            if not isinstance(table, dict):
-                problems.add(f"--set {name}", f"[{parts[0]}] is not a table in the file")
-                continue
-            table[parts[1]] = value
-            problems.overridden.add(name)
-            applied[name] = name
-        elif parts[0] == _L and len(parts) == 3:
-            layers = raw.get(_L)
-            n = len(layers) if isinstance(layers, list) else 0
-            if not parts[1].isdigit() or int(parts[1]) >= n:
+        parts = _override_parts(name)
+        where = f"--set {name}"
+        head = parts[0]
+        if head in ("simulation", "stack", "output"):
+            keys = ", ".join(f"{head}.{k}" for k in _SPECS[head])
+            if len(parts) == 1:
                 problems.add(
-                    f"--set {name}",
-                    f"layer index {parts[1]} out of range, the config has {n} layer(s) "
-                    "(--set cannot add layers)",
-                    f"0..{n - 1}" if n else "no layers defined",
+                    where,
+                    f"[{head}] is a table and cannot be set to a value; name a key inside it, "
+                    f"e.g. --set {_SET_EXAMPLES[head]}",
+                    keys,
                 )
                 continue
-            lay = layers[int(parts[1])]
+            if len(parts) > 2:
+                problems.add(
+                    where,
+                    f"{head}.{parts[1]} is a single value, not a table",
+                    f"{head}.KEY: {keys}",
+                )
+                continue
+            table = raw.setdefault(head, {})
+            if not isinstance(table, dict):
+                problems.add(where, f"[{head}] is not a table in the file")
+                continue
+            table[parts[1]] = value
+            path = f"{head}.{parts[1]}"
+            problems.overridden.add(path)
+            applied[path] = path
+        elif head == _L:
+            if len(parts) != 3:
+                if len(parts) == 1:
+                    what = (
+                        "the [[layer]] tables cannot be set to a value; name a layer and a "
+                        "key, e.g. --set layer.0.g=0.5"
+                    )
+                elif len(parts) == 2:
+                    what = (
+                        f"layer.{parts[1]} is a table and cannot be set to a value; name a key "
+                        f"inside it, e.g. --set layer.{parts[1]}.g=0.5"
+                    )
+                else:
+                    what = f"layer.{parts[1]}.{parts[2]} is a single value, not a table"
+                problems.add(where, what, layer_keys)
+                continue
+            layers = raw.get(_L)
+            n = len(layers) if isinstance(layers, list) else 0
+            idx, what, rng = _check_layer_index(
+                parts[1],
+                n,
+                lambda i, key=parts[2]: f"--set layer.{i}.{key}=...",
+                " (--set cannot add layers)",
+            )
+            if idx is None:
+                problems.add(where, what, rng)
+                continue
+            lay = layers[idx]
             if not isinstance(lay, dict):
-                problems.add(f"--set {name}", f"layer {parts[1]} is not a table")
+                problems.add(where, f"layer {idx} is not a table")
                 continue
             lay[parts[2]] = value
-            problems.overridden.add(name)
-            applied[name] = name
-        elif parts[0] == "sweep" and len(parts) >= 2:
+            path = f"layer.{idx}.{parts[2]}"
+            problems.overridden.add(path)
+            applied[path] = path
+        elif head == "sweep":
+            if len(parts) == 1:
+                problems.add(
+                    where,
+                    "[sweep] is a table and cannot be set to a value; name a key inside it, "
+                    "e.g. --set sweep.layer.0.g=[0.1, 0.5]",
+                    sweep_keys,
+                )
+                continue
             sub = ".".join(parts[1:])
+            if "sweep" not in raw:
+                problems.overridden.add("sweep")  # the table exists because of --set
             table = raw.setdefault("sweep", {})
             if not isinstance(table, dict):
-                problems.add(f"--set {name}", "[sweep] is not a table in the file")
+                problems.add(where, "[sweep] is not a table in the file")
                 continue
             table[sub] = value
             problems.overridden.add(_sweep_key(sub))
         else:
-            close = difflib.get_close_matches(parts[0], SECTIONS, n=1, cutoff=0.6)
+            close = difflib.get_close_matches(head, SECTIONS, n=1, cutoff=0.6)
             hint = f", did you mean '{close[0]}'?" if close else ""
-            problems.add(f"--set {name}", f"unknown key path{hint}", allowed)
+            problems.add(where, f"unknown key path{hint}", allowed)
     return applied
 
 
@@ -1124,7 +1310,7 @@ def load_config(path: str | Path, overrides: Iterable[str] = ()) -> RunPlan:
     """
     path = Path(path)
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = path.read_bytes().decode("utf-8-sig")  # a byte-order mark is dropped
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError([f"{path}: file: cannot read ({exc})"]) from None
     return parse_config(text, source=path, overrides=overrides)
@@ -1138,7 +1324,7 @@ def parse_config(
     Parameters
     ----------
     text : str
-        TOML text.
+        TOML text (a leading byte-order mark is ignored).
     source : str or pathlib.Path
         Name used in messages and for the default output path ``results/<stem>.h5``.
     overrides : iterable of str
@@ -1157,7 +1343,7 @@ def parse_config(
     source = Path(source)
     problems = _Problems(str(source))
     try:
-        raw = tomllib.loads(text)
+        raw = tomllib.loads(text.removeprefix("\ufeff"))
     except tomllib.TOMLDecodeError as exc:
         msg = str(exc)
         m = re.search(r"line (\d+)", msg)
@@ -1173,7 +1359,14 @@ def _build_plan(
     raw: dict[str, Any], source: Path, problems: _Problems, applied: Mapping[str, str]
 ) -> RunPlan:
     for name in raw:
-        if name not in SECTIONS:
+        if name == "infer":
+            problems.add(
+                name,
+                "[infer] belongs to prior configs, which are read by "
+                "`run_sim.py infer DATA --prior FILE` (sss.infer), not by `run_sim.py FILE`",
+                ", ".join(SECTIONS),
+            )
+        elif name not in SECTIONS:
             problems.unknown(name, name, SECTIONS, "section")
 
     sim = _validate_table("simulation", _table(raw, "simulation", problems), problems)
@@ -1285,8 +1478,11 @@ def _build_plan(
     axes = _sweep_axes(sweep)
     shape = tuple(len(cols[0]) for _, cols in axes)
     n_cases = math.prod(shape)
-    if n_cases > MAX_CASES:
-        problems.add("sweep", f"expands to {n_cases} cases", f"at most {MAX_CASES}")
+    if n_cases > MAX_CASES:  # checked before the product is built
+        sizes = " x ".join(
+            f"{n} ({', '.join(keys)})" for n, (keys, _) in zip(shape, axes, strict=True)
+        )
+        problems.add("sweep", f"expands to {n_cases} cases: {sizes}", f"at most {MAX_CASES}")
         scene_ok = False
     cases: list[Case] = []
     if scene_ok:
@@ -1321,6 +1517,48 @@ def _build_plan(
     )
 
 
+def _scene_problem(
+    bad: int | None, layers: Sequence[Mapping[str, Any]], msg: str
+) -> tuple[str, str]:
+    """Key and text of a Layer/Stack error of an unswept scene.
+
+    Parameters
+    ----------
+    bad : int or None
+        Index of the layer whose :class:`~sss.stack.Layer` raised, None when the
+        :class:`~sss.stack.Stack` did.
+    layers : sequence of dict
+        The layers' values.
+    msg : str
+        The error message (``"layer I: ..."`` for a layer).
+
+    Returns
+    -------
+    key, what : str
+        ``layer.I`` (``layer.I.thickness`` when the optical depth overflows), else ``stack``;
+        the message without its ``layer I:`` prefix.
+    """
+    if bad is None:
+        return "stack", msg
+    what = msg.removeprefix(f"layer {bad}: ")
+    lay = layers[bad]
+    d, mu_t = lay.get("thickness"), _sum_or_none(lay.get("mu_a"), lay.get("mu_s"))
+    if (
+        isinstance(d, float)
+        and mu_t is not None
+        and math.isfinite(d)
+        and math.isfinite(mu_t)
+        and math.isinf(mu_t * d)
+    ):
+        return f"layer.{bad}.thickness", what
+    return f"layer.{bad}", what
+
+
+def _sum_or_none(a: Any, b: Any) -> float | None:
+    """``a + b`` for two numbers, else None."""
+    return float(a) + float(b) if _is_number(a) and _is_number(b) else None
+
+
 def _make_cases(
     axes: list[tuple[list[str], list[list[Any]]]],
     base_layers: list[dict[str, Any]],
@@ -1345,9 +1583,16 @@ def _make_cases(
                 layers[int(parts[1])][parts[2]] = v
             elif parts[0] == "stack":
                 ambient[parts[1]] = v
+        built: list[Layer] = []
         try:
-            st = Stack([Layer(**lay, index=i) for i, lay in enumerate(layers)], **ambient)
+            for i, lay in enumerate(layers):
+                built.append(Layer(**lay, index=i))
+            st = Stack(built, **ambient)
         except ValueError as exc:
+            if not swept:  # one scene: the problem belongs to a layer's key
+                bad = len(built) if len(built) < len(layers) else None
+                problems.add(*_scene_problem(bad, layers, str(exc)))
+                continue
             label = ", ".join(f"{k}={_show(v)}" for k, v in params.items())
             failures.setdefault(str(exc), []).append((index, label))
             continue
@@ -1359,9 +1604,6 @@ def _make_cases(
         if shown == _MAX_CASE_PROBLEMS:
             problems.add("sweep", f"... and {len(failures) - shown} more kinds of invalid case")
             break
-        if not swept:
-            problems.add("stack", msg)
-            continue
         if len(where) == 1:
             key = f"sweep case {where[0][0]} ({where[0][1]})"
         else:
@@ -1475,7 +1717,8 @@ it, or a sweep of such scenes. Run one with
 
 and change any key on the command line with `--set KEY=VALUE` (VALUE is read as TOML:
 `--set simulation.photons=1000`, `--set layer.0.g=0.5`, `--set "simulation.theta_i=[0, 45]"`,
-`--set sweep.layer.1.mu_s="{ logspace = [0, 2, 5] }"`). `--dry-run` checks the file and prints
+`--set sweep.layer.1.mu_s="{ logspace = [0, 2, 5] }"`; the quoted form of messages,
+`--set 'sweep."layer.1.mu_s"=[1, 2]'`, works too). `--dry-run` checks the file and prints
 the number of cases, photons and a rough interaction count without simulating. To check files
 from Python: `sss.config.load_config(path, overrides=[...])`.
 
@@ -1498,8 +1741,9 @@ _SWEEP_NOTE = """\
 ## Sweeps
 
 Besides the keys above, `[sweep]` holds parameter lists, keyed by a quoted parameter path:
-`"layer.I.KEY"` (any layer key except `name`; I counts from 0 at the top) or
-`"stack.n_above"`, `"stack.n_below"`. A list is written out, or generated:
+`"layer.I.KEY"` (any layer key except `name`; I counts from 0 at the top and is written
+without sign or leading zeros: `"layer.0.g"`, not `"layer.00.g"`, so that one parameter has one
+path) or `"stack.n_above"`, `"stack.n_below"`. A list is written out, or generated:
 
 ```toml
 [sweep]
@@ -1511,9 +1755,12 @@ mode = "grid"
 
 - `mode = "grid"` crosses all lists (here 3 x 5 x 3 = 45 cases); `mode = "zip"` walks them
   together (all lists, `channel` included, must have the same length).
+- A `[sweep]` table needs at least one parameter list (or a `channel` list): an empty one, or
+  one with only `mode`, is an error; leave `[sweep]` out for a single scene.
 - `channel = ["R", "G", "B"]` labels cases. In grid mode it is walked together with the lists
   named in `zip_with_channel` (e.g. per-channel `mu_a`, `mu_s`), and that group is crossed
-  with the other lists; in zip mode it is walked with every list.
+  with the other lists; in zip mode it is walked with every list, and `zip_with_channel` is
+  an error there.
 - Each case is a full scene (a stack). Cases are numbered from 0 in C order over the axes
   (one axis per list, one for the channel group, one for everything in zip mode; axes in file
   order, the last varying fastest).
@@ -1521,7 +1768,9 @@ mode = "grid"
 - `simulation.theta_i` cannot be swept: it is an axis of every table, so list all angles in
   `[simulation]`. Other `[simulation]` keys and `length_unit` are shared by all cases.
 - Every case is checked as a stack; an invalid one is reported with its case index and values.
-- A sweep may expand to at most {max_cases} cases.
+- A sweep may expand to at most {max_cases} cases; so a list, or the count of a `linspace` or
+  `logspace`, has at most that many values (checked before anything is built), and generated
+  values must be finite floats.
 
 ## Resolved config
 
@@ -1531,6 +1780,13 @@ format: identical input, identical text, and loading it gives the same plan. It 
 stored in the result file and compared when a run is resumed; the runtime settings
 `output.path` and `simulation.threads` are left out of it
 (`resolved_toml(include_output=True)` keeps them).
+"""
+
+
+_PRIOR_NOTE = """\
+Prior configs (a scene plus an `[infer]` table of unknowns and their priors) are read by
+`run_sim.py infer DATA --prior FILE` (`sss.infer`), not by `run_sim.py FILE`, which refuses
+the `[infer]` section and says so. Their format is described in `sss/infer.py`.
 """
 
 
@@ -1577,6 +1833,12 @@ def render_reference() -> str:
     out.append("| file | scene |")
     out.append("|---|---|")
     for name, text in SHIPPED_CONFIGS:
+        out.append(f"| [`{name}`]({name}) | {_md(text)} |")
+    out.append("")
+    out.append(_PRIOR_NOTE)
+    out.append("| file | unknowns |")
+    out.append("|---|---|")
+    for name, text in SHIPPED_PRIOR_CONFIGS:
         out.append(f"| [`{name}`]({name}) | {_md(text)} |")
     return "\n".join(out) + "\n"
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 
 from sss.config import (
     SHIPPED_CONFIGS,
+    SHIPPED_PRIOR_CONFIGS,
     ConfigError,
     RunPlan,
     estimate_cost,
@@ -349,11 +351,26 @@ def test_sweep_overrides(tmp_path):
         ("nonsense", "--set 'nonsense'", "expected KEY=VALUE"),
         ("simulaton.photons=1", "--set simulaton.photons", "did you mean 'simulation'?"),
         ("layer.0.g=1.5", "layer.0.g", "[value from the command line]"),
+        ("simulation=3", "--set simulation", "[simulation] is a table and cannot be set"),
+        ("stack=1", "--set stack", "e.g. --set stack.n_above=1.33"),
+        ("layer=1", "--set layer", "the [[layer]] tables cannot be set to a value"),
+        ("layer.0=1", "--set layer.0", "layer.0 is a table and cannot be set to a value"),
+        ("sweep=1", "--set sweep", "[sweep] is a table and cannot be set to a value"),
+        ("simulation.photons.x=1", "--set simulation.photons.x", "is a single value"),
+        ("layer.0.g.x=1", "--set layer.0.g.x", "layer.0.g is a single value, not a table"),
+        ("layer.x.g=0.5", "--set layer.x.g", "layer index 'x' must be a non-negative integer"),
+        ("layer.-1.g=0.5", "--set layer.-1.g", "layer index '-1' must be a non-negative"),
+        ("sweep.layer.00.g=[0.1]", 'sweep."layer.00.g"', "[value from the command line]"),
+        ("sweep.mode=zip", "sweep", "empty sweep: no parameter lists (only sweep.mode)"),
     ],
 )
 def test_bad_overrides(tmp_path, override, key, fragment):
     problems = problems_of(tmp_path, BASE, overrides=[override])
     assert any(f": {key}" in p and fragment in p for p in problems), problems
+    # no misleading hint beside the message (a problem of the key path, not of a value)
+    for word in ("did you mean", "out of range") if key.startswith("--set") else ():
+        if word not in fragment:
+            assert not any(word in p for p in problems), problems
 
 
 def test_override_of_swept_key_is_an_error(tmp_path):
@@ -385,6 +402,8 @@ def test_resolved_round_trip(tmp_path, path):
 
 @pytest.mark.parametrize("mode", ["grid", "zip"])
 def test_resolved_round_trip_keeps_case_order(tmp_path, mode):
+    # zip_with_channel is a grid-mode key (in zip mode channel is walked with every list)
+    zip_with = 'zip_with_channel = ["layer.1.mu_s"]' if mode == "grid" else ""
     text = (
         BASE
         + f"""
@@ -392,7 +411,7 @@ def test_resolved_round_trip_keeps_case_order(tmp_path, mode):
 mode = "{mode}"
 "layer.0.g" = {{ linspace = [0.0, 0.5, 3] }}
 channel = ["R", "G", "B"]
-zip_with_channel = ["layer.1.mu_s"]
+{zip_with}
 "layer.1.mu_s" = [1.0, 2.0, 3.0]
 "stack.n_above" = {{ logspace = [0, 0.1, 3] }}
 """
@@ -577,7 +596,7 @@ MALFORMED = [
     (
         "clear-half-space",
         edit("mu_a = 0.1\nmu_s = 20.0", "mu_a = 0.0\nmu_s = 0.0"),
-        "stack",
+        "layer.1",  # the layer's key, not "stack"
         "a semi-infinite layer needs mu_a + mu_s > 0",
     ),
     (
@@ -691,6 +710,97 @@ MALFORMED = [
         "sweep case 1 (layer.1.mu_s=0.0)",
         "layer 1: a semi-infinite layer needs mu_a + mu_s > 0",
     ),
+    # audit fixes
+    (
+        "sweep-count-huge",  # was an ArrayMemoryError traceback: numpy built the array first
+        BASE + '[sweep]\n"layer.0.g" = { linspace = [0, 0.5, 100000000000] }\n',
+        'sweep."layer.0.g".linspace',
+        "count 100000000000 is out of range (allowed: integer count in [1, 100000]",
+    ),
+    (
+        "sweep-count-over-limit",
+        BASE + '[sweep]\n"layer.1.mu_s" = { logspace = [0, 1, 100001] }\n',
+        'sweep."layer.1.mu_s".logspace',
+        "count 100001 is out of range (allowed: integer count in [1, 100000]",
+    ),
+    (
+        "sweep-grid-product",
+        BASE + '[sweep]\n"layer.0.g" = { linspace = [0, 0.5, 1000] }\n'
+        '"layer.1.g" = { linspace = [0, 0.5, 1000] }\n',
+        "sweep",
+        "expands to 1000000 cases: 1000 (layer.0.g) x 1000 (layer.1.g) (allowed: at most 100000)",
+    ),
+    ("sweep-empty-table", BASE + "[sweep]\n", "sweep", "empty sweep: no parameter lists"),
+    (
+        "sweep-only-mode",
+        BASE + '[sweep]\nmode = "zip"\n',
+        "sweep",
+        "empty sweep: no parameter lists (only sweep.mode) (allowed: one or more",
+    ),
+    (
+        "sweep-leading-zero",
+        BASE + '[sweep]\n"layer.00.g" = [0.5]\n',
+        'sweep."layer.00.g"',
+        "layer index '00' must be written without sign or leading zeros: \"layer.0.g\"",
+    ),
+    (
+        "sweep-same-parameter-twice",
+        BASE + '[sweep]\n"layer.0.g" = [0.1, 0.2]\n"layer.00.g" = [0.5, 0.6, 0.7]\n',
+        'sweep."layer.00.g"',
+        '"layer.0.g", which is also swept: one list per parameter',
+    ),
+    (
+        "sweep-index-sign",
+        BASE + '[sweep]\n"layer.+1.g" = [0.5]\n',
+        'sweep."layer.+1.g"',
+        'without sign or leading zeros: "layer.1.g"',
+    ),
+    (
+        "sweep-index-negative",
+        BASE + '[sweep]\n"layer.-1.g" = [0.5]\n',
+        'sweep."layer.-1.g"',
+        "layer index '-1' must be a non-negative integer (0 is the top layer) (allowed: 0..1)",
+    ),
+    (
+        "sweep-index-unicode-digit",  # str.isdigit() accepts it, int() did not: a traceback
+        BASE + '[sweep]\n"layer.\u00b2.g" = [0.5]\n',
+        'sweep."layer.\u00b2.g"',
+        "must be a non-negative integer",
+    ),
+    (
+        "sweep-logspace-overflow",
+        BASE + '[sweep]\n"layer.1.mu_s" = { logspace = [300, 400, 3] }\n',
+        'sweep."layer.1.mu_s".logspace',
+        "10**400 overflows a float (allowed: start, stop with exponents below 308.25)",
+    ),
+    (
+        "sweep-linspace-overflow",
+        BASE + '[sweep]\n"stack.n_above" = { linspace = [-1e308, 1e308, 3] }\n',
+        'sweep."stack.n_above".linspace',
+        "stop - start overflows a float",
+    ),
+    (
+        "zip-with-channel-in-zip-mode",
+        BASE + '[sweep]\nmode = "zip"\nchannel = ["R", "G"]\n'
+        'zip_with_channel = ["layer.0.mu_a"]\n"layer.0.mu_a" = [1.0, 2.0]\n',
+        "sweep.zip_with_channel",
+        'only used in mode = "grid": in mode = "zip" channel is walked with every list',
+    ),
+    (
+        "optical-depth-overflow",
+        edit(
+            "thickness = 0.1\nmu_a = 1.0\nmu_s = 10.0",
+            "thickness = 1e200\nmu_a = 0.0\nmu_s = 1e200",
+        ),
+        "layer.0.thickness",
+        "optical depth (mu_a + mu_s) * thickness = 1e+200 * 1e+200 overflows a float",
+    ),
+    (
+        "infer-section",
+        BASE + '[infer]\nmodel = "surrogate"\n',
+        "infer",
+        "read by `run_sim.py infer DATA --prior FILE` (sss.infer), not by `run_sim.py FILE`",
+    ),
 ]
 
 
@@ -759,3 +869,137 @@ def test_estimate_cost():
     assert cost["total_interactions"] == pytest.approx(sum(per) * 2 * 100_000)
     vdh = estimate_cost(load_config(CONFIGS / "validation_vandehulst.toml"))
     assert 1.0 < vdh["mean_interactions_per_photon"] < 20.0
+
+
+# ---------------------------------------------------------------------------------------------
+# audit fixes: limits, spellings, encodings, override messages
+
+
+def test_huge_spread_is_refused_without_building_it(tmp_path, monkeypatch):
+    calls = []
+    real = np.linspace
+    monkeypatch.setattr(np, "linspace", lambda *a, **k: calls.append(a) or real(*a, **k))
+    text = BASE + '[sweep]\n"layer.0.g" = { linspace = [0, 0.5, 100000000000] }\n'
+    problems = problems_of(tmp_path, text)
+    assert problems == [
+        f'{tmp_path / "case.toml"}: sweep."layer.0.g".linspace: count 100000000000 is out of '
+        "range (allowed: integer count in [1, 100000], the most cases a config may have)"
+    ]
+    assert calls == []  # checked before numpy was asked for the values
+
+
+def test_long_explicit_list_is_refused(tmp_path):
+    values = ", ".join("0.5" for _ in range(100_001))
+    problems = problems_of(tmp_path, BASE + f'[sweep]\n"layer.0.g" = [{values}]\n')
+    assert len(problems) == 1
+    assert ': sweep."layer.0.g": has 100001 values' in problems[0]
+    assert "(allowed: 1 to 100000 values)" in problems[0]
+
+
+def test_spread_overflow_reports_one_problem_and_no_warning(tmp_path):
+    text = BASE + '[sweep]\n"layer.1.mu_s" = { logspace = [300, 400, 3] }\n'
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a numpy RuntimeWarning would fail here
+        problems = problems_of(tmp_path, text)
+    assert len(problems) == 1 and "10**400 overflows a float" in problems[0], problems
+
+
+def test_same_parameter_cannot_be_swept_under_two_spellings(tmp_path):
+    text = BASE + '[sweep]\n"layer.0.g" = [0.1, 0.2]\n"layer.00.g" = [0.5, 0.6, 0.7]\n'
+    problems = problems_of(tmp_path, text)
+    assert len(problems) == 1 and 'sweep."layer.00.g": layer index' in problems[0]
+    # the canonical spelling alone is fine and labels the cases one way
+    plan = load_text(tmp_path, BASE + '[sweep]\n"layer.0.g" = [0.1, 0.2]\n')
+    assert plan.sweep_keys == ("layer.0.g",) and set(plan.cases[0].params) == {"layer.0.g"}
+
+
+def test_override_with_non_canonical_index_is_refused(tmp_path):
+    # formerly accepted silently: int("00") == 0, and the sweep value won anyway
+    with pytest.raises(ConfigError) as info:
+        load_config(CONFIGS / "sweep_albedo_g.toml", overrides=["layer.00.g=0.3"])
+    assert any(
+        "--set layer.00.g: layer index '00' must be written without sign or leading zeros: "
+        "--set layer.0.g=..." in p
+        for p in info.value.problems
+    ), info.value.problems
+    problems = problems_of(tmp_path, BASE, overrides=["layer.\u00b2.g=0.3"])
+    assert any("must be a non-negative integer" in p for p in problems), problems
+
+
+def test_bom_file_loads_like_plain_file(tmp_path):
+    text = BASE + '[sweep]\n"layer.0.g" = [0.1, 0.2]\n'
+    plain = write(tmp_path, text, "plain.toml")
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + text.encode("utf-8"))
+    a, b = load_config(plain), load_config(bom)
+    same_plan(a, b, output=False)
+    assert a.resolved_toml() == b.resolved_toml()
+    assert parse_config("\ufeff" + text).resolved_toml() == a.resolved_toml()
+
+
+def test_quoted_sweep_key_override(tmp_path):
+    quoted = load_text(tmp_path, BASE, overrides=['sweep."layer.0.g"=[0.1, 0.2]'])
+    bare = load_text(tmp_path, BASE, overrides=["sweep.layer.0.g=[0.1, 0.2]"])
+    assert quoted.sweep_keys == ("layer.0.g",) and len(quoted.cases) == 2
+    same_plan(quoted, bare)
+    # it replaces the file's list, like the bare form
+    plan = load_config(CONFIGS / "sweep_albedo_g.toml", overrides=['sweep."layer.0.g"=[0.5]'])
+    assert plan.sweep_keys == load_config(CONFIGS / "sweep_albedo_g.toml").sweep_keys
+    assert {c.stack.layers[0].g for c in plan.cases} == {0.5}
+    # messages name the key once quoted, as it is written in the file
+    problems = problems_of(tmp_path, BASE, overrides=['sweep."layer.0.gg"=[0.1]'])
+    assert any(': sweep."layer.0.gg": unknown layer parameter' in p for p in problems), problems
+    assert not any('""' in p for p in problems), problems
+
+
+def test_override_key_spacing_is_normalized(tmp_path):
+    plan = load_text(tmp_path, BASE, overrides=["simulation . photons = 7", "layer . 0 . g=0.25"])
+    assert plan.simulation.photons == 7 and plan.cases[0].stack.layers[0].g == 0.25
+    problems = problems_of(tmp_path, BASE, overrides=["simulation . photons = 0"])
+    assert any(
+        ": simulation.photons: 0 is out of range" in p and "[value from the command line]" in p
+        for p in problems
+    ), problems
+
+
+def test_zip_mode_without_zip_with_channel_walks_channel_with_every_list(tmp_path):
+    text = BASE + (
+        '[sweep]\nmode = "zip"\nchannel = ["R", "G"]\n"layer.0.mu_a" = [1.0, 2.0]\n'
+        '"layer.0.g" = [0.1, 0.2]\n'
+    )
+    plan = load_text(tmp_path, text)
+    assert [(c.channel, c.stack.layers[0].mu_a, c.stack.layers[0].g) for c in plan.cases] == [
+        ("R", 1.0, 0.1),
+        ("G", 2.0, 0.2),
+    ]
+    assert "zip_with_channel" not in plan.resolved_toml()
+
+
+def test_layer_problem_of_one_scene_names_the_layer_key(tmp_path):
+    text = edit(
+        "thickness = 0.1\nmu_a = 1.0\nmu_s = 10.0", "thickness = 1e200\nmu_a = 0.0\nmu_s = 1e200"
+    )
+    (problem,) = problems_of(tmp_path, text)
+    assert ": layer.0.thickness: optical depth" in problem and ": stack:" not in problem
+    assert "layer 0:" not in problem  # the key says which layer
+    # swept: still reported per case, with the values
+    swept = text + '[sweep]\n"layer.0.g" = [0.1, 0.2]\n'
+    (problem,) = problems_of(tmp_path, swept)
+    assert ": sweep cases 0, 1 (2 cases, first: layer.0.g=0.1): layer 0: optical depth" in problem
+
+
+def test_prior_config_is_refused_with_the_command_that_reads_it(capsys):
+    from sss.cli import main as run_sim
+
+    path = CONFIGS / "infer" / "albedo_prior.toml"
+    assert run_sim([str(path), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert f"error: {path}: infer: [infer] belongs to prior configs" in err
+    assert "run_sim.py infer DATA --prior FILE" in err and "Traceback" not in err
+    assert err.count("error:") == 1  # the scene itself is fine
+
+
+def test_shipped_prior_configs_are_listed_in_reference():
+    shipped = sorted(p.relative_to(CONFIGS).as_posix() for p in CONFIGS.glob("*/*.toml"))
+    assert shipped == sorted(name for name, _ in SHIPPED_PRIOR_CONFIGS)
+    assert "[`infer/albedo_prior.toml`](infer/albedo_prior.toml)" in render_reference()
