@@ -451,7 +451,7 @@ def load_prior(path: str | os.PathLike) -> PriorConfig:
     source = pathlib.Path(path)
     where = str(source)
     try:
-        text = source.read_bytes().decode("utf-8")
+        text = source.read_bytes().decode("utf-8-sig")  # a byte-order mark is dropped
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError([f"{where}: file: cannot read ({exc})"]) from None
     try:
@@ -788,7 +788,7 @@ def _read_csv(path: pathlib.Path, prior: PriorConfig) -> Observations:
     if not path.is_file():
         raise InferError(f"{path}: data file not found")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark (spreadsheets) is dropped
     except (OSError, UnicodeDecodeError) as exc:
         raise InferError(f"{path}: cannot read ({exc})") from None
     lines = [(k + 1, ln) for k, ln in enumerate(text.splitlines())]
@@ -2157,7 +2157,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Infer layer parameters from a measured BRDF (emcee posterior over the "
         "unknowns of a prior config's [infer] table).",
         epilog="examples:\n"
-        "  run_sim.py infer measured.h5 --prior configs/infer_albedo.toml\n"
+        "  run_sim.py infer measured.h5 --prior configs/infer/albedo_prior.toml\n"
         "  run_sim.py infer measured.csv --prior prior.toml --out chain.h5 --plots figs\n"
         "CSV columns: theta_i, theta_o, phi (deg, bin centres), f_r, sigma (1/sr).",
         formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -63,6 +63,7 @@ import io
 import json
 import math
 import os
+import platform
 import re
 import shutil
 import socket
@@ -1972,6 +1973,7 @@ class ResultWriter:
         a["n_done"] = np.int64(done.sum())
         a["length_unit"] = self.length_unit
         a["phi_folding"] = PHI_FOLDING
+        a["python_version"] = platform.python_version()
         a["numpy_version"] = np.__version__
         a["numba_version"] = _version("numba")
         a["scipy_version"] = _version("scipy")

@@ -276,6 +276,10 @@ def test_csv_round_trip(albedo, tmp_path):
     ]
     other = inf.load_data(write(tmp_path / "shuffled.csv", "\n".join(shuffled)), prior)
     np.testing.assert_array_equal(other.f, from_table.f)
+    # a byte-order mark (as spreadsheets write it) before the header reads the same
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    np.testing.assert_array_equal(inf.load_data(bom, prior).f, from_table.f)
     # same posterior from the CSV and from the Result
     kw = {"n_walkers": 8, "n_steps": 150, "seed": 5}
     a = inf.infer(path, albedo.prior, **kw)
@@ -482,3 +486,13 @@ def test_shipped_prior_example_loads():
     prior = load_prior(path)
     assert [u.path for u in prior.unknowns] == ["layer.0.albedo"]
     assert prior.model == "surrogate"
+    # the same file with a byte-order mark loads alike; the help's example is that file
+    import tempfile
+
+    from sss.infer import build_parser
+
+    with tempfile.TemporaryDirectory() as tmp:
+        bom = Path(tmp) / "bom.toml"
+        bom.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+        assert load_prior(bom).unknowns == prior.unknowns
+    assert "configs/infer/albedo_prior.toml" in build_parser().format_help()

@@ -243,6 +243,7 @@ def test03_xarray_layout_and_attributes(tmp_path):
         "chunk_size",
         "max_interactions",
         "photons",
+        "python_version",
         "numpy_version",
         "numba_version",
         "scipy_version",
