@@ -78,6 +78,12 @@ def _seed(text: str) -> int:
     return value
 
 
+def _out_path(text: str) -> Path:
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"--out must be a file name ending in .h5, got {text!r}")
+    return Path(text)
+
+
 def _scheduler(text: str) -> str:
     if text == "local" or re.fullmatch(r"(tcp|tls|inproc|ucx)://[^\s]+", text):
         return text
@@ -105,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("config", type=Path, help="TOML config file (keys: configs/README.md)")
     p.add_argument(
-        "--out", type=Path, default=None,
+        "--out", type=_out_path, default=None,
         help="result file (.h5); default: [output] path of the config, else results/<name>.h5",
     )  # fmt: skip
     p.add_argument(

@@ -779,11 +779,11 @@ def _coerce(
 def _check_output_path(path: Path, key: str, problems: _Problems) -> Any:
     allowed = _SPECS["output"]["path"].allowed()
     ok = True
-    if path.suffix != ".h5":
-        problems.add(key, f"{str(path)!r} does not end in .h5", allowed)
-        ok = False
     if path.is_dir():
         problems.add(key, f"{str(path)!r} is an existing directory", allowed)
+        ok = False
+    elif path.suffix != ".h5":
+        problems.add(key, f"{str(path)!r} does not end in .h5", allowed)
         ok = False
     for parent in path.parents:
         if parent.exists():

@@ -132,6 +132,8 @@ def test_malformed_configs_exit_2_with_message(tmp_path, capsys, name, text, key
         (["--set", "layer.0.g=1.5"], "layer.0.g"),
         (["--set", "layer.7.g=0.5"], "layer.7"),
         (["--out", "results/x.txt"], "output.path"),
+        (["--out", ""], "--out must be a file name ending in .h5, got ''"),
+        (["--seed", str(2**62 + 1)], "--seed = 4611686018427387905 outside allowed range"),
     ],
 )
 def test_bad_arguments_exit_2(tmp_path, argv, fragment):

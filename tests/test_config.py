@@ -606,6 +606,12 @@ MALFORMED = [
         "does not end in .h5",
     ),
     (
+        "output-directory",
+        BASE + '[output]\npath = "{tmp}"\n',
+        "output.path",
+        "is an existing directory (allowed",
+    ),
+    (
         "output-parent-file",
         BASE + '[output]\npath = "{tmp}/afile/run.h5"\n',
         "output.path",
@@ -818,6 +824,12 @@ def test_malformed(tmp_path, name, text, key, fragment):
     assert all(p.startswith(f"{path}: ") for p in problems)
     assert isinstance(info.value, ValueError)
     assert problems[0] in str(info.value)
+
+
+def test_output_directory_reported_once(tmp_path):
+    """A directory as output.path is that one problem, not also a wrong suffix."""
+    problems = problems_of(tmp_path, BASE + f'[output]\npath = "{tmp_path.as_posix()}"\n')
+    assert len(problems) == 1 and "is an existing directory" in problems[0], problems
 
 
 def test_misspelt_parameter_reported_once(tmp_path):
