@@ -11,12 +11,12 @@ import textwrap
 
 import numpy as np
 import pytest
-from mc_helpers import expected_count_mask, run
+from mc_helpers import assert_table_matches, expected_count_mask, run
 from scipy import stats as st
 
 from sss import Layer, Stack, analytic
 from sss.engine import simulate
-from sss.stats import assert_z_consistent, z_scores
+from sss.stats import assert_z_consistent, max_abs_z_bound, z_scores
 
 INF = math.inf
 
@@ -47,32 +47,26 @@ SINGLE_CASES = {
 
 @pytest.mark.parametrize("name", list(SINGLE_CASES))
 def test_direct_single_scatter_matches_analytic(name):
+    """Every bin with counts: those expected to collect >= 30 exits one by one (max |z|,
+    chi-square; 30 is the validity condition of the normal approximation), the sparse
+    rest pooled into one z-tested bin (see ``mc_helpers.assert_table_matches``)."""
     stack, theta_i = SINGLE_CASES[name]
     res = run(stack, theta_i, 400_000, seed=11, theta_o_bins=9, phi_bins=6)
     exact_r = analytic.single_scatter_brdf_table(stack, theta_i, res.theta_o_edges, res.phi_edges)
-    mask = expected_count_mask(exact_r, res)
-    check = assert_z_consistent(
-        res.brdf_single_direct,
-        res.brdf_single_direct_stderr,
-        exact_r,
-        mask=mask,
-        label=f"{name} BRDF",
+    check = assert_table_matches(
+        res.brdf_single_direct, res.brdf_single_direct_stderr, exact_r, res, f"{name} BRDF"
     )
-    assert check.n_bins >= 30
+    assert check.bins.n_bins >= 30
     # z-scores behave like N(0, 1) (PHYSICS.md section 2)
+    mask = expected_count_mask(exact_r, res)
     z = z_scores(res.brdf_single_direct, res.brdf_single_direct_stderr, exact_r, mask=mask)
     assert st.kstest(z, "norm").pvalue > 1e-3
     if not stack.semi_infinite:
         exact_t = analytic.single_scatter_btdf_table(
             stack, theta_i, res.theta_o_edges, res.phi_edges
         )
-        mask_t = expected_count_mask(exact_t, res)
-        assert_z_consistent(
-            res.btdf_single_direct,
-            res.btdf_single_direct_stderr,
-            exact_t,
-            mask=mask_t,
-            label=f"{name} BTDF",
+        assert_table_matches(
+            res.btdf_single_direct, res.btdf_single_direct_stderr, exact_t, res, f"{name} BTDF"
         )
     else:
         assert np.all(res.btdf == 0.0) and np.all(res.T_diffuse == 0.0)
@@ -114,8 +108,7 @@ def test_semi_infinite_isotropic_matches_chandrasekhar(albedo):
     theta_i = [0.0, 60.0]
     res = run(stack, theta_i, 300_000, seed=21, theta_o_bins=9, phi_bins=6)
     exact = analytic.chandrasekhar_brdf_table(theta_i, res.theta_o_edges, res.phi_edges, albedo)
-    mask = expected_count_mask(exact, res)
-    assert_z_consistent(res.brdf, res.brdf_stderr, exact, mask=mask, label=f"a={albedo} BRDF")
+    assert_table_matches(res.brdf, res.brdf_stderr, exact, res, f"a={albedo} BRDF")
     r_exact = analytic.chandrasekhar_reflectance(theta_i, albedo)
     assert_z_consistent(res.R_diffuse, res.R_diffuse_stderr, r_exact, label="R_diffuse")
     # order 1 with n = 1 is the Lommel-Seeliger law; every order-1 path is direct here
@@ -166,30 +159,89 @@ IAD_CASES = [
     (0.6, 10.0, 0.0, 1.33),
     (0.99, 1.0, 0.75, 1.5),
 ]
+IAD_PHOTONS = 2_000_000
+# iadpython's only accuracy knob is ``quad_pts``: it sets the angular quadrature, the
+# delta-M truncation order of the phase function (``g ** quad_pts``) and, through the
+# smallest quadrature cosine, the starting thickness of the doubling. Its Radau rule
+# (``iadpython.quadrature.radau``, built from numpy poly1d Legendre coefficients) loses
+# accuracy above about 24 points (PHYSICS.md section 6); with n != 1 at normal incidence a
+# Sample uses Gauss on [0, nu_c] and Radau on [nu_c, 1] with quad_pts / 2 points each, so
+# quad_pts = 48 is the most it can take (the test checks the rule itself at that size).
+IAD_QUAD_PTS = (16, 24, 32, 40, 48)
+# The reference counts as converged when its change over the last two steps of the
+# sequence is at most IAD_CONVERGED of the Monte Carlo standard error, for R and for T
+# separately; that change is then taken as the reference's error. Justification: the
+# convergence in quad_pts is algebraic, error ~ q^-p with p ~ 2-3 (the Fresnel reflectance
+# has a square-root branch point at the critical angle, an endpoint of the split
+# quadrature), so |X_q - X_(q-16)| >= ((q / (q - 16))^p - 1) e_q >= 1.25 e_q for q <= 48,
+# p >= 2: an overestimate of the error e_q of X_q. (Checked when the test was written
+# against quad_pts = 128 computed with exact Radau weights: for all eight accepted values
+# the estimate is 2.5 to 9 times the true error, which is at most 9e-6.) The error enters
+# the tolerance below; bounding it by a fifth of the standard error keeps the power of the
+# test that of the Monte Carlo alone: it moves a z-score by at most 0.2 and widens the
+# tolerance by at most 2%. (g = 0.9, tau = 0.5 needs quad_pts = 48: its delta-M truncation
+# g^quad_pts vanishes slowly, and R and T oscillate in quad_pts up to about 32.)
+IAD_CONVERGED = 0.2
+# family-wise false-alarm probability 1e-3 over the 2 x len(IAD_CASES) checks (Sidak)
+IAD_Z_BOUND = max_abs_z_bound(2 * len(IAD_CASES), 1e-3)
+# each check must be able to fail: its tolerance is at most this fraction of the value,
+# so that e.g. T = 0 (or a 20 % error) is rejected
+IAD_MAX_REL_TOL = 0.2
+
+
+def _adding_doubling_totals(iad, a, tau, g, n, quad_pts):
+    """Diffuse R and T at normal incidence: iadpython's totals less the unscattered parts
+    (``unscattered_rt``: specular reflection plus the unscattered, internally reflected
+    beam, i.e. the engine's R_specular + R_direct and T_direct)."""
+    s = iad.Sample(a=a, b=tau, g=g, n=n, quad_pts=quad_pts)
+    ur1, ut1, _, _ = s.rt()
+    r_un, t_un = s.unscattered_rt()
+    return float(ur1 - r_un), float(ut1 - t_un)
+
+
+def _converged_adding_doubling(iad, a, tau, g, n, se):
+    """Raise quad_pts along IAD_QUAD_PTS until the change over the last two steps is at
+    most IAD_CONVERGED * se for both quantities; return (values, errors, quad_pts)."""
+    se = np.asarray(se)
+    hist = []
+    # with n = 1 the Radau rule has all quad_pts points: then stay at PHYSICS.md's 24
+    for q in IAD_QUAD_PTS if n != 1.0 else [q for q in IAD_QUAD_PTS if q <= 24]:
+        hist.append(np.array(_adding_doubling_totals(iad, a, tau, g, n, q)))
+        if len(hist) < 3:
+            continue
+        err = np.maximum(np.abs(hist[-1] - hist[-2]), np.abs(hist[-1] - hist[-3]))
+        if np.all(err <= IAD_CONVERGED * se):
+            return hist[-1], err, q
+    raise AssertionError(
+        f"adding-doubling not converged to {IAD_CONVERGED} x stderr {se} by quad_pts = "
+        f"{IAD_QUAD_PTS[-1]}: last changes {err}, values {np.array(hist).tolist()}"
+    )
+
+
+def test_iadpython_radau_rule_is_accurate_at_the_largest_quad_pts():
+    """Upstream's Radau weights degrade above ~24 points; at quad_pts / 2 = 24 the rule must
+    still integrate x^k, k <= 2 * 24 - 2, over [0, 1] to 1e-6 (it does to ~1e-8)."""
+    quadrature = pytest.importorskip("iadpython.quadrature")
+    m = IAD_QUAD_PTS[-1] // 2
+    x, w = quadrature.radau(m, a=0.0, b=1.0)
+    k = np.arange(2 * m - 1)
+    moments = (w[None, :] * x[None, :] ** k[:, None]).sum(axis=1)
+    assert np.max(np.abs(moments - 1.0 / (k + 1))) < 1e-6
 
 
 @pytest.mark.parametrize("a,tau,g,n", IAD_CASES)
 def test_against_adding_doubling(a, tau, g, n):
     iad = pytest.importorskip("iadpython")
-
-    def ad(quad):
-        s = iad.Sample(a=a, b=tau, g=g, n=n, quad_pts=quad)
-        ur1, ut1, _, _ = s.rt()
-        r_un, t_un = s.unscattered_rt()
-        return float(ur1 - r_un), float(ut1 - t_un)
-
-    r16, t16 = ad(16)
-    r24, t24 = ad(24)
-    quad_err = max(abs(r16 - r24), abs(t16 - t24))
-    assert quad_err < 2e-3, "adding-doubling quadrature not converged"
     stack = Stack([Layer(optical_depth=tau, albedo=a, g=g, n=n)])
-    res = run(stack, [0.0], 400_000, seed=8, theta_o_bins=3, phi_bins=1)
-    for mc, se, ref in (
-        (res.R_diffuse[0], res.R_diffuse_stderr[0], r24),
-        (res.T_diffuse[0], res.T_diffuse_stderr[0], t24),
-    ):
-        tol = 3.5 * math.hypot(se, quad_err)
-        assert abs(mc - ref) < tol, (mc, se, ref, quad_err)
+    res = run(stack, [0.0], IAD_PHOTONS, seed=8, theta_o_bins=3, phi_bins=1)
+    mc = np.array([res.R_diffuse[0], res.T_diffuse[0]])
+    se = np.array([res.R_diffuse_stderr[0], res.T_diffuse_stderr[0]])
+    ref, ref_err, q = _converged_adding_doubling(iad, a, tau, g, n, se)
+    for name, m, s, r, e in zip(("R_diffuse", "T_diffuse"), mc, se, ref, ref_err, strict=True):
+        tol = IAD_Z_BOUND * math.hypot(s, e)
+        info = f"{name}: mc = {m:.6g} +- {s:.2g}, adding-doubling({q}) = {r:.6g} +- {e:.2g}"
+        assert tol <= IAD_MAX_REL_TOL * r, f"vacuous check, tolerance {tol:.2g}; {info}"
+        assert abs(m - r) < tol, f"|z| = {abs(m - r) / math.hypot(s, e):.2f}; {info}"
 
 
 # ---------------------------------------------------------------------------------------

@@ -124,10 +124,57 @@ def test_total_internal_reflection(n):
 
 @pytest.mark.parametrize("mu", MU_VALUES)
 def test_reflectance_plus_transmittance_is_one(mu):
+    """The wrappers' bookkeeping only: ``transmittance`` is defined as ``1 - reflectance``,
+    so this cannot catch a wrong reflectance; the independent energy balance is
+    :func:`test_energy_balance_with_independent_transmission_amplitudes`."""
     c = np.linspace(0.0, 1.0, 1001)
     r, t = reflectance(c, 1.0, mu), transmittance(c, 1.0, mu)
     assert np.all((r >= 0.0) & (r <= 1.0))
     np.testing.assert_allclose(r + t, 1.0, rtol=0.0, atol=1e-15)
+
+
+def _transmittance_sp_from_amplitudes(theta_i, n1, n2):
+    """s and p power transmittances from the Fresnel *transmission* amplitudes.
+
+    Born & Wolf, Principles of Optics (7th ed., 1999), section 1.5.2 (Fresnel formulae,
+    non-magnetic media): ``t_s = 2 n1 cos_i / (n1 cos_i + n2 cos_t)``,
+    ``t_p = 2 n1 cos_i / (n2 cos_i + n1 cos_t)``; section 1.5.3: the transmissivity
+    ``T = (n2 cos_t) / (n1 cos_i) |t|^2``, the ratio of the normal components of the
+    transmitted and incident Poynting vectors. The refraction angle comes from Snell's
+    law through an arcsine, not from ``sss.fresnel``. Nothing here uses the reflection
+    amplitudes, so ``R + T = 1`` against :func:`reflectance_sp` is energy conservation,
+    not a definition.
+    """
+    cos_i = np.cos(theta_i)
+    cos_t = np.cos(np.arcsin(n1 * np.sin(theta_i) / n2))
+    t_s = 2.0 * n1 * cos_i / (n1 * cos_i + n2 * cos_t)
+    t_p = 2.0 * n1 * cos_i / (n2 * cos_i + n1 * cos_t)
+    factor = (n2 * cos_t) / (n1 * cos_i)
+    return factor * t_s**2, factor * t_p**2
+
+
+@pytest.mark.parametrize("n1", [1.0, 1.33, 2.0])
+@pytest.mark.parametrize("mu", MU_VALUES)
+def test_energy_balance_with_independent_transmission_amplitudes(mu, n1):
+    """R_s + T_s = 1, R_p + T_p = 1 and (R_s + R_p)/2 = 1 - (T_s + T_p)/2 to 1e-12, with
+    T from the transmission amplitudes (Born & Wolf), for n2 > n1 up to 1e-9 rad short of
+    grazing and for n2 < n1 up to 0.999 of the critical angle (beyond it cos_t is
+    ill-conditioned; total internal reflection is tested above)."""
+    n2 = n1 * mu
+    theta = np.concatenate([[0.0], _angles_below_critical(mu, num=2001)])
+    t_s, t_p = _transmittance_sp_from_amplitudes(theta, n1, n2)
+    assert np.all((t_s >= 0.0) & (t_p >= 0.0))
+    r_s, r_p = reflectance_sp(np.cos(theta), n1, n2)
+    np.testing.assert_allclose(r_s + t_s, 1.0, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(r_p + t_p, 1.0, rtol=0.0, atol=1e-12)
+    t_unpol = 0.5 * (t_s + t_p)
+    np.testing.assert_allclose(transmittance(np.cos(theta), n1, n2), t_unpol, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(reflectance(np.cos(theta), n1, n2), 1.0 - t_unpol, 0, 1e-12)
+    # the njit scalar the kernel calls agrees too (a sample of the grid)
+    for k in range(0, theta.size, 97):
+        assert fresnel_reflectance(math.cos(theta[k]), n1, n2) == pytest.approx(
+            1.0 - t_unpol[k], rel=0.0, abs=1e-12
+        )
 
 
 @pytest.mark.parametrize("mu", MU_VALUES)
