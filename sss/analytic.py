@@ -734,12 +734,14 @@ def _table_rule(
     phi_edges: tuple[float, ...],
     n_quad: int,
     breakpoints: tuple[float, ...],
+    phi_breakpoints: tuple[float, ...] = (),
 ) -> _TableRule:
-    """Cached :class:`_TableRule` for checked edges (as tuples) and ``n_quad``."""
+    """Cached :class:`_TableRule` for checked edges (as tuples) and ``n_quad``; the
+    ``theta`` pieces split at ``breakpoints``, the ``phi`` ones at ``phi_breakpoints``."""
     t_edges = np.array(theta_edges)
     p_edges = np.array(phi_edges)
     th, th_w, th_bin = _axis_rule(theta_edges, n_quad, breakpoints)
-    ph, ph_w, ph_bin = _axis_rule(phi_edges, n_quad, ())
+    ph, ph_w, ph_bin = _axis_rule(phi_edges, n_quad, phi_breakpoints)
     cos_th, sin_th = _outside_cos_sin(th)
     rad = np.radians(th)
     rule = _TableRule(
@@ -779,12 +781,14 @@ def _rule_of(
     p_edges: NDArray[np.float64],
     n_quad: int,
     breakpoints: Sequence[float] | None,
+    phi_breakpoints: Sequence[float] = (),
 ) -> _TableRule:
     """The cached rule of checked edges (see :func:`_check_table_args`) and breakpoints."""
     bps = tuple(np.asarray(breakpoints if breakpoints is not None else (), np.float64).ravel())
     return _table_rule(
-        tuple(t_edges.tolist()), tuple(p_edges.tolist()), n_quad, tuple(map(float, bps))
-    )
+        tuple(t_edges.tolist()), tuple(p_edges.tolist()), n_quad, tuple(map(float, bps)),
+        tuple(map(float, phi_breakpoints)),
+    )  # fmt: skip
 
 
 def _check_table(
@@ -866,6 +870,79 @@ def _critical_angles(n: NDArray[np.float64], n_ext: float) -> list[float]:
     return [float(np.degrees(np.arcsin(nk / n_ext))) for nk in n if nk < n_ext]
 
 
+#: Layers with ``|g|`` at least this have their phase function's peak resolved by graded
+#: quadrature pieces (:func:`_peak_breakpoints`); below it 16 points a bin are exact to
+#: ~1e-15 (at g = 0.99: ~3e-6 of the table's largest value, on 5-degree bins).
+PEAK_G = 0.95
+#: Ratio of the graded pieces' widths around a phase-function peak.
+_PEAK_RATIO = 3.0
+
+
+def _peak_breakpoints(
+    reflect: bool,
+    cos_i: float,
+    sin_i: float,
+    g: NDArray[np.float64],
+    n: NDArray[np.float64],
+    t_edges: NDArray[np.float64],
+    p_edges: NDArray[np.float64],
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Breakpoints (degrees) in ``theta_o`` and ``phi`` that resolve the phase-function
+    peak of strongly anisotropic layers in a single-scattering table.
+
+    A Henyey-Greenstein density with ``|g| -> 1`` has a peak of half-width about
+    ``(1 - |g|)`` radians (at half maximum ``0.77 (1 - |g|) / sqrt(|g|)``): forward for
+    ``g > 0``, which the BTDF sees around the direction of the unscattered beam (outside
+    angle ``arcsin(n_above sin theta_i / n_below)``, ``phi = 180``), backward for
+    ``g < 0``, which the BRDF sees around the retro-direction (``theta_i``, ``phi = 0``).
+    A Gauss rule on a bin several degrees wide misses such a peak (7 % at ``g = 0.999`` on
+    5-degree bins). Pieces graded geometrically toward the peak, of widths ``e, 3 e,
+    9 e, ...`` out to the bin width with ``e`` the peak's half-width seen outside (a layer's
+    internal angle ``d`` appears outside as ``d n_k m_k / n_ext`` or wider), make every
+    piece see a smooth integrand, for any ``|g| < 1``, at a cost growing like
+    ``log(bin width / e)``. In ``phi`` the half-width is ``e / sin(theta_peak)``; at
+    normal incidence the peak sits at the pole and ``phi`` needs no pieces.
+
+    Returns ``((), ())`` where no layer has ``|g| >= PEAK_G`` on the side's peak.
+    """
+    sign = -1.0 if reflect else 1.0
+    n_ext = n[0] if reflect else n[-1]
+    s_out = sin_i if reflect else n[0] * sin_i / n[-1]
+    if s_out >= 1.0:  # no unscattered direction leaves below
+        return (), ()
+    widths = []
+    for gk, nk in zip(g, n[1:-1], strict=True):
+        if sign * gk < PEAK_G:
+            continue
+        s_k = n_ext * s_out / nk
+        if s_k >= 1.0:
+            continue
+        widths.append(0.5 * (1.0 - abs(gk)) * nk * np.sqrt(1.0 - s_k * s_k) / n_ext)
+    if not widths:
+        return (), ()
+    e = min(widths)  # radians
+    theta_p = float(np.degrees(np.arcsin(s_out)))
+    phi_p = 0.0 if reflect else 180.0
+
+    def graded(centre: float, e_deg: float, lo: float, hi: float, span: float) -> list[float]:
+        out = [centre]
+        d = e_deg
+        while d < span:
+            out += [x for x in (centre - d, centre + d) if lo < x < hi]
+            d *= _PEAK_RATIO
+        return out
+
+    t_span = float(np.max(np.diff(t_edges)))
+    t_bps = graded(theta_p, float(np.degrees(e)), 0.0, 90.0, t_span)
+    p_bps: list[float] = []
+    if s_out > 0.0:
+        e_phi = float(np.degrees(e / s_out))
+        p_span = float(np.max(np.diff(p_edges)))
+        if e_phi < p_span:
+            p_bps = graded(phi_p, e_phi, 0.0, 180.0, p_span)
+    return tuple(sorted(t_bps)), tuple(sorted(p_bps))
+
+
 @njit(cache=True, error_model="numpy")
 def _table_kernel(
     reflect,
@@ -942,9 +1019,11 @@ def single_scatter_brdf_table(
     """Bin averages of :func:`single_scatter_brdf` over a (theta_o, phi) table, in 1/sr.
 
     The ``theta_o`` intervals are split at the critical angles ``arcsin(n_k / n_above)``
-    of the layers with ``n_k < n_above``, where a layer's contribution switches off.
-    The result is :func:`bin_average` of :func:`single_scatter_brdf` with these
-    breakpoints (same nodes and weights), evaluated by a numba kernel that computes the
+    of the layers with ``n_k < n_above``, where a layer's contribution switches off, and,
+    for layers with ``g <= -PEAK_G``, into pieces graded toward the backscattering peak
+    (in ``theta_o`` and ``phi``, :func:`_peak_breakpoints`). The result is
+    :func:`bin_average` of :func:`single_scatter_brdf` with these breakpoints (same nodes
+    and weights), evaluated by a numba kernel that computes the
     light's internal directions once, the viewer's once per ``theta_o`` node and only the
     phase function per ``(theta_o, phi)`` node.
 
@@ -977,8 +1056,9 @@ def single_scatter_btdf_table(
     """Bin averages of :func:`single_scatter_btdf` over a (theta_o, phi) table, in 1/sr.
 
     The ``theta_o`` intervals are split at the critical angles ``arcsin(n_k / n_below)``
-    of the layers with ``n_k < n_below``. Zeros for a semi-infinite stack. Evaluated as
-    :func:`single_scatter_brdf_table` is.
+    of the layers with ``n_k < n_below`` and, for layers with ``g >= PEAK_G``, into pieces
+    graded toward the forward peak around the unscattered beam (:func:`_peak_breakpoints`).
+    Zeros for a semi-infinite stack. Evaluated as :func:`single_scatter_brdf_table` is.
 
     Parameters
     ----------
@@ -1063,7 +1143,8 @@ def _tables(
     """Bin averages of the single-scatter BRDF (side 1) and/or BTDF (side 0) of stacks.
 
     The same quadrature as :func:`bin_average` of the point functions, with the
-    ``theta_o`` intervals split at the critical angles of the exit side; the stacks that
+    ``theta_o`` intervals split at the critical angles of the exit side (and both axes
+    at the graded pieces of a phase-function peak, per incident angle); the tables that
     share a rule run in one parallel call of :func:`_tables_many`. Returns
     ``out[C, 2, T, O, P]`` (the sides not asked for, and the BTDF of a semi-infinite
     stack, are zeros).
@@ -1077,25 +1158,30 @@ def _tables(
     ti, t_edges, p_edges, n_quad = _check_table_args(theta_i, theta_o_edges, phi_edges, n_quad)
     cos_i, sin_i = _outside_cos_sin(ti)
     out = np.zeros((len(stacks), 2, ti.size, t_edges.size - 1, p_edges.size - 1))
-    # the cases that share a quadrature rule (the same critical angles) run together
-    groups: dict[tuple, list[tuple[int, int]]] = {}
+    # the (case, angle, side) tables that share a quadrature rule (the same critical
+    # angles, and the same phase-function peak pieces if any) run together
+    groups: dict[tuple, list[tuple[int, int, int]]] = {}
     for c, stack in enumerate(stacks):
         for side in sides:
             if side == 0 and stack.semi_infinite:
                 continue
             n_view = n[c, 0] if side == 1 else n[c, -1]
             bps = tuple(_critical_angles(n[c, 1:-1], n_view))
-            groups.setdefault(bps, []).append((c, side))
-    for bps, members in groups.items():
-        rule = _rule_of(t_edges, p_edges, n_quad, bps)
-        tasks = np.array([(c, t, side) for c, side in members for t in range(ti.size)])
+            for t in range(ti.size):
+                peak_t, peak_p = _peak_breakpoints(
+                    side == 1, cos_i[t], sin_i[t], g[c], n[c], t_edges, p_edges
+                )
+                groups.setdefault((bps + peak_t, peak_p), []).append((c, t, side))
+    for (bps, phi_bps), tasks_list in groups.items():
+        rule = _rule_of(t_edges, p_edges, n_quad, bps, phi_bps)
+        tasks = np.array(tasks_list)
         _tables_many(
             tasks[:, 0], tasks[:, 1], tasks[:, 2], cos_i, sin_i, rule.cos_theta,
             rule.sin_theta, rule.w_theta, rule.bin_theta, rule.cos_phi, rule.w_phi,
             rule.bin_phi, rule.w_phi_bin, tau, alb, g, n, out,
         )  # fmt: skip
-        for c, side in members:
-            out[c, side] /= rule.norm
+        for c, t, side in tasks_list:
+            out[c, side, t] /= rule.norm
     return out
 
 

@@ -1065,3 +1065,52 @@ def test_single_scatter_tables_invalid_arguments():
         an.single_scatter_tables([one], [95.0], *edges)
     with pytest.raises(ValueError, match="theta_o_edges"):
         an.single_scatter_tables([one], [0.0], [0.0, 100.0], edges[1])
+
+
+@pytest.mark.parametrize(
+    "g,n_below,theta_i,side",
+    [
+        (0.999, 1.0, [0.0, 3.0, 40.0], "btdf"),  # forward peak: the unscattered beam's bin
+        (0.999, 1.5, [30.0, 75.0], "btdf"),  # refracted out of the stack
+        (-0.999, 1.0, [0.0, 30.0], "brdf"),  # backward peak: the retro-direction
+    ],
+)
+def test_tables_resolve_a_phase_function_peak_narrower_than_a_bin(
+    monkeypatch, g, n_below, theta_i, side
+):
+    """At |g| >= PEAK_G the default 16-point tables (pieces graded toward the peak) equal
+    a brute-force plain rule of 300 points a bin, whose spacing (~0.017 deg on 5-degree
+    bins) resolves the peak's half-width (~0.04 deg at |g| = 0.999): both are quadratures
+    of the same integrand, so they must agree far below any Monte Carlo precision (1e-8
+    of the table's largest value). The plain 16-point rule, refinement off, misses by
+    percents, so this check has teeth."""
+    stack = Stack([Layer(optical_depth=1.0, albedo=0.9, g=g, n=1.4)], n_below=n_below)
+    to, ph = np.linspace(0.0, 90.0, 19), np.linspace(0.0, 180.0, 13)
+    table = getattr(an, f"single_scatter_{side}_table")
+    refined = table(stack, theta_i, to, ph)
+    monkeypatch.setattr(an, "PEAK_G", 2.0)  # no graded pieces
+    brute = table(stack, theta_i, to, ph, n_quad=300)
+    plain = table(stack, theta_i, to, ph)
+    scale = brute.max(axis=(1, 2), keepdims=True)
+    assert np.all(np.abs(refined - brute) <= 1e-8 * scale)
+    assert np.any(np.abs(plain - brute) > 1e-3 * scale)
+
+
+def test_peak_pieces_only_where_a_layer_is_that_anisotropic():
+    """Below PEAK_G, and on the side that does not see a layer's peak, the rule is the
+    plain one (the same nodes and numbers as before the peak pieces existed)."""
+    to, ph = np.linspace(0.0, 90.0, 19), np.linspace(0.0, 180.0, 13)
+    n = np.array([1.0, 1.4, 1.0])
+    cos_i, sin_i = math.cos(math.radians(30.0)), math.sin(math.radians(30.0))
+
+    def pieces(g, reflect):
+        return an._peak_breakpoints(reflect, cos_i, sin_i, np.array([g]), n, to, ph)
+
+    assert pieces(an.PEAK_G - 1e-9, False) == ((), ())
+    assert pieces(0.999, True) == ((), ())  # a forward peak is not seen in reflection
+    assert pieces(-0.999, False) == ((), ())
+    t_bps, p_bps = pieces(0.999, False)
+    assert np.any(np.isclose(t_bps, 30.0, rtol=0, atol=1e-12)) and 180.0 in p_bps
+    assert len(t_bps) > 3 and len(p_bps) > 3
+    t_bps, p_bps = an._peak_breakpoints(False, 1.0, 0.0, np.array([0.999]), n, to, ph)
+    assert t_bps[0] == 0.0 and p_bps == ()  # normal incidence: a peak at the pole

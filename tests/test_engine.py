@@ -149,6 +149,26 @@ def test_giovanelli_semi_infinite():
     assert abs(res.R_diffuse[0] - 0.2199) < 3 * se
 
 
+@pytest.mark.parametrize(
+    "g,theta_i,side",
+    [(0.999, [0.0, 40.0], "btdf"), (0.9999, [25.0], "btdf"), (-0.995, [30.0], "brdf")],
+)
+def test_single_scatter_peak_narrower_than_a_bin(g, theta_i, side):
+    """A phase-function peak far narrower than a bin (forward for g > 0, seen in the BTDF
+    around the unscattered beam; backward for g < 0, in the BRDF around the
+    retro-direction): the Monte Carlo single-scatter tally against the analytic bin
+    averages, every bin with counts (the peak bins hold most of the weight). A plain
+    16-point rule per bin was off by up to 7 % at g = 0.999 there, which this detects."""
+    stack = Stack([Layer(optical_depth=1.0, albedo=0.9, g=g, n=1.3)], n_below=1.1)
+    res = run(stack, theta_i, 1_000_000, seed=12, theta_o_bins=9, phi_bins=6)
+    table = getattr(analytic, f"single_scatter_{side}_table")
+    exact = table(stack, theta_i, res.theta_o_edges, res.phi_edges)
+    mc = getattr(res, f"{side}_single_direct")
+    check = assert_table_matches(mc, getattr(res, f"{side}_single_direct_stderr"), exact, res,
+                                 f"g={g} {side}")  # fmt: skip
+    assert check.bins.n_bins >= 2  # the peak's bins at least
+
+
 # ---------------------------------------------------------------------------------------
 # 4. Adding-doubling (iadpython) at normal incidence
 # ---------------------------------------------------------------------------------------
