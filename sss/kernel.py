@@ -166,12 +166,19 @@ def scatter(st, ux: float, uy: float, uz: float, g: float):
 
     The polar cosine ``ct`` comes from :func:`sss.phase.hg_sample`, the azimuth ``psi``
     is uniform (its cosine and sine from :func:`_cos_sin_psi`), and the direction is
-    rotated about the old one with the formulae of MCML's ``Spin`` (near the poles the
-    old direction is taken as the z axis): with ``sin_t = sqrt(1 - ct^2)`` and
-    ``sw = sqrt(1 - uz^2)``, the new ``uz`` is ``uz ct - sin_t cos(psi) sw`` and the
-    tangential parts carry ``f = sin_t / sw``. The new ``uz`` needs only ``sw`` of the
-    old one (one square root, no division, on the chain of dependent operations from
-    one scattering to the next); the division for ``f`` runs beside it.
+    rotated about the old one with the formulae of MCML's ``Spin``: with
+    ``sin_t = sqrt(1 - ct^2)`` and ``sw = sqrt(1 - uz^2)``, the new ``uz`` is
+    ``uz ct - sin_t cos(psi) sw`` and the tangential parts carry ``f = sin_t / sw``. The
+    new ``uz`` needs only ``sw`` of the old one (one square root, no division, on the
+    chain of dependent operations from one scattering to the next); the division for
+    ``f`` runs beside it.
+
+    Within 0.26 degrees of a pole (``|uz| > 0.99999``), where ``1 - uz^2`` loses its
+    digits, ``sw`` is taken as ``sqrt(ux^2 + uy^2)`` (exact there); only a direction
+    along the axis (``sw < 1e-150``, e.g. normal incidence: ``sw = 0``) takes the axis as
+    the frame, which is exact since the azimuth is uniform. (Taking every direction of that
+    cone as the axis, as this kernel once did, forgot its tilt: a bias of a few percent
+    in the near-normal BTDF bins of media with ``g >= 0.999``.)
     """
     xi, st = uniform(st)
     ct = hg_sample(xi, g)
@@ -179,8 +186,11 @@ def scatter(st, ux: float, uy: float, uz: float, g: float):
     cp, sp = _cos_sin_psi(xi)
     sin_t = np.sqrt(max(0.0, 1.0 - ct * ct))
     if abs(uz) > 0.99999:
-        return sin_t * cp, sin_t * sp, (ct if uz > 0.0 else -ct), st
-    sw = np.sqrt(1.0 - uz * uz)
+        sw = np.sqrt(ux * ux + uy * uy)
+        if sw < 1e-150:  # on the axis (to within a tilt no tally can see)
+            return sin_t * cp, sin_t * sp, (ct if uz > 0.0 else -ct), st
+    else:
+        sw = np.sqrt(1.0 - uz * uz)
     f = sin_t / sw
     nux = f * (ux * uz * cp - uy * sp) + ux * ct
     nuy = f * (uy * uz * cp + ux * sp) + uy * ct

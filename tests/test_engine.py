@@ -332,6 +332,53 @@ def test_bit_identical_for_any_thread_count():
         np.testing.assert_array_equal(getattr(one, name), getattr(two, name), err_msg=name)
 
 
+@pytest.mark.parametrize("tilt_deg", [0.0, 1e-6, 1e-3, 0.1, 0.25, 0.3, 30.0, 179.9])
+def test_scattering_keeps_the_sampled_angle_to_the_old_direction(tilt_deg):
+    """Every scattering turns the direction by exactly the sampled polar angle:
+    ``new . old = cos theta`` and ``|new| = 1``, also for directions a hair off the normal
+    (within 0.26 deg the rotation takes its frame from ``ux, uy``; treating that cone as
+    the axis turned by the wrong angle and biased near-normal BTDF bins at g >= 0.999)."""
+    t, a = math.radians(tilt_deg), 0.7
+    old = np.array([math.sin(t) * math.cos(a), math.sin(t) * math.sin(a), math.cos(t)])
+    # rounding: a few ulp, and outside the cone sw = sqrt(1 - uz^2), whose relative error
+    # (eps / 2 of 1 - uz^2, amplified by 1 / (1 - uz^2)) enters the tangential parts
+    eps = np.finfo(float).eps
+    in_cone = abs(old[2]) > 0.99999
+    tol = 8 * eps + (0.0 if in_cone else 2 * eps / (1.0 - old[2] ** 2))
+    worst = 0.0
+    for k in range(200):
+        for g in (0.999, 0.5, -0.9):
+            *new, ct = _turn(3, k, *old, g)
+            new = np.array(new)
+            worst = max(worst, abs(new @ old - ct), abs(np.linalg.norm(new) - 1.0))
+    assert worst < tol, (worst, tol)
+
+
+def _turn(seed, stream, ux, uy, uz, g):
+    """The kernel's scattering of one direction from stream (seed, stream), and the
+    cosine it sampled (the same first draw through the same sampler)."""
+    global _TURN
+    if _TURN is None:
+        from numba import njit
+
+        from sss.kernel import scatter
+        from sss.phase import hg_sample
+        from sss.rng import stream_tuple, uniform
+
+        @njit
+        def turn(seed, stream, ux, uy, uz, g):
+            state = stream_tuple(seed, stream)
+            nux, nuy, nuz, _ = scatter(state, ux, uy, uz, g)
+            xi, _ = uniform(state)
+            return nux, nuy, nuz, hg_sample(xi, g)
+
+        _TURN = turn
+    return _TURN(seed, stream, ux, uy, uz, g)
+
+
+_TURN = None
+
+
 def test_jit_parity_with_numba_disabled():
     """The same small case with NUMBA_DISABLE_JIT=1 gives the compiled numbers."""
     code = textwrap.dedent(
