@@ -102,6 +102,9 @@ class _Sentinel:
 #: Most photons per incident angle (``sss.engine.MAX_PHOTONS``, 2**32 chunks of 4096: one
 #: random stream each; written out here so that reading a config does not load numba).
 MAX_PHOTONS = 2**44
+#: Largest ``|g|`` of a layer with ``estimator = "next-event"`` (``sss.engine.NEE_MAX_ABS_G``,
+#: written out here for the same reason).
+NEE_MAX_ABS_G = 0.99
 
 #: Default marker: the key must be given (layer parameters: see the parameterization rules).
 REQUIRED = _Sentinel("REQUIRED")
@@ -249,7 +252,8 @@ SCHEMA: tuple[KeySpec, ...] = (
     KeySpec("simulation", "estimator", "choice", "binned",
             "Monte Carlo table estimator: `binned` (bin averages) or `next-event` (also "
             "the values at the bin centres, without binning noise, in the `*_nee` "
-            "fields of the result; slower per scattering event).", choices=ESTIMATORS),
+            "fields of the result; slower per scattering event; needs |g| <= 0.99 in every "
+            "layer).", choices=ESTIMATORS),
     KeySpec("simulation", "photons", "int", 100_000,
             "Photons launched per incident angle and per case (at most 2**44: one random "
             "stream per chunk of 4096).", lo=1, hi=MAX_PHOTONS),
@@ -1487,6 +1491,8 @@ def _build_plan(
     cases: list[Case] = []
     if scene_ok:
         cases = _make_cases(axes, base_layers, stack, problems, bool(axes))
+        if sim.get("estimator") == "next-event":
+            _check_next_event(cases, problems)
 
     if problems.items:
         raise ConfigError(problems.items)
@@ -1557,6 +1563,28 @@ def _scene_problem(
 def _sum_or_none(a: Any, b: Any) -> float | None:
     """``a + b`` for two numbers, else None."""
     return float(a) + float(b) if _is_number(a) and _is_number(b) else None
+
+
+def _check_next_event(cases: Sequence[Case], problems: _Problems) -> None:
+    """The next-event estimator needs ``|g| <= NEE_MAX_ABS_G`` in every layer of every
+    case (see ``sss.engine.NEE_MAX_ABS_G``); one problem names the first offenders."""
+    bad = [
+        (case.index, k, lay.g)
+        for case in cases
+        for k, lay in enumerate(case.stack.layers)
+        if abs(lay.g) > NEE_MAX_ABS_G
+    ]
+    if not bad:
+        return
+    where = "; ".join(
+        (f"case {c}, " if len(cases) > 1 else "") + f"layer {k}: g = {g:g}" for c, k, g in bad[:3]
+    )
+    more = f" and {len(bad) - 3} more" if len(bad) > 3 else ""
+    problems.add(
+        "simulation.estimator",
+        f'"next-event" with {where}{more}: its variance grows like 1 / (1 - |g|)^2',
+        f'|g| <= {NEE_MAX_ABS_G} in every layer for "next-event"; "binned" for any g',
+    )
 
 
 def _make_cases(

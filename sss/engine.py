@@ -48,6 +48,15 @@ __all__ = [
 #: Table estimators: exit binning (bin averages) and, in addition, next-event (bin centres).
 ESTIMATORS = ("binned", "next-event")
 
+#: Largest ``|g|`` of a layer for the next-event estimator. Each scattering event scores
+#: the phase function toward every table direction, whose peak value grows like
+#: ``1 / (1 - |g|)^2``: the estimator stays unbiased, but its relative variance grows
+#: alike, and at ``|g| = 0.999`` runs of 1e6 photons were off by factors of 2 to 5 with
+#: standard errors that did not show it (rare packets near a table direction carry the
+#: mean). At 0.95, 16 runs of 2e4 photons all agreed with the binned tables within 3
+#: standard errors; at 0.99 up to 3 of 16 did not (use more photons there).
+NEE_MAX_ABS_G = 0.99
+
 #: Chunks per reduction group (fixed: part of the result's identity, see RunPlan).
 GROUP_CHUNKS = 64
 
@@ -243,6 +252,13 @@ def plan_run(
     tau, albedo, g, n = stack.arrays()
     extra = {}
     if estimator == "next-event":
+        for k, gk in enumerate(g):
+            if abs(gk) > NEE_MAX_ABS_G:
+                raise ValueError(
+                    f"layer {k}: g = {gk} outside allowed range [-{NEE_MAX_ABS_G}, "
+                    f"{NEE_MAX_ABS_G}] for estimator = 'next-event' (its variance grows like "
+                    "1 / (1 - |g|)^2; use the binned estimator)"
+                )
         o = _check_int("theta_o_bins", theta_o_bins, 1, 1000)
         p = _check_int("phi_bins", phi_bins, 1, 1000)
         centres = (np.arange(o) + 0.5) * (90.0 / o)
@@ -743,6 +759,7 @@ def simulate(
         ``"next-event"`` also scores the next-event estimator (:mod:`sss.nee`): the
         ``*_nee`` fields of the result hold the BRDF/BTDF at the bin centres, with no
         binning noise, at a cost per scattering event that grows with the table size.
+        It needs ``|g| <= NEE_MAX_ABS_G`` (0.99) in every layer.
 
     Returns
     -------

@@ -559,6 +559,43 @@ def test_next_event_agrees_with_binned_estimator_under_fresnel_boundaries():
     assert np.median(res.brdf_nee_stderr / res.brdf_stderr) < 0.5
 
 
+def test_next_event_refuses_phase_functions_it_cannot_estimate():
+    """|g| above NEE_MAX_ABS_G with the next-event estimator is refused (naming the layer
+    and the range), by the engine and, without numba, by the config reader; the binned
+    estimator takes any g, and |g| at the limit is accepted."""
+    from sss import config, engine
+
+    assert engine.NEE_MAX_ABS_G == config.NEE_MAX_ABS_G
+    lim = engine.NEE_MAX_ABS_G
+    top = Layer(optical_depth=1.0, albedo=0.9, g=0.5)
+    for g in (0.995, -0.999):
+        stack = Stack([top, Layer(optical_depth=1.0, albedo=0.9, g=g)])
+        msg = rf"^layer 1: g = {g} outside allowed range \[-{lim}, {lim}\] for estimator"
+        with pytest.raises(ValueError, match=msg):
+            engine.plan_run(stack, [0.0], 10, 1, estimator="next-event")
+        engine.plan_run(stack, [0.0], 10, 1)  # binned: fine
+    for g in (lim, -lim):
+        engine.plan_run(Stack([Layer(optical_depth=1.0, albedo=0.9, g=g)]), [0.0], 10, 1,
+                        estimator="next-event")  # fmt: skip
+    text = textwrap.dedent(
+        """
+        [simulation]
+        estimator = "next-event"
+        [[layer]]
+        optical_depth = 1.0
+        albedo = 0.9
+        g = 0.999
+        """
+    )
+    with pytest.raises(config.ConfigError) as info:
+        config.parse_config(text, source="nee.toml")
+    assert info.value.problems == [
+        'nee.toml: simulation.estimator: "next-event" with layer 0: g = 0.999: its variance '
+        f'grows like 1 / (1 - |g|)^2 (allowed: |g| <= {lim} in every layer for "next-event"; '
+        '"binned" for any g)'
+    ]
+
+
 def test_photon_limit_keeps_every_chunk_its_own_stream():
     """At most 2**32 chunks an angle: chunk c of angle t draws from stream t * 2**32 + c,
     so the last chunk allowed is still below the first stream of the next angle; the
