@@ -891,10 +891,18 @@ def _peak_breakpoints(
     peak of strongly anisotropic layers in a single-scattering table.
 
     A Henyey-Greenstein density with ``|g| -> 1`` has a peak of half-width about
-    ``(1 - |g|)`` radians (at half maximum ``0.77 (1 - |g|) / sqrt(|g|)``): forward for
-    ``g > 0``, which the BTDF sees around the direction of the unscattered beam (outside
-    angle ``arcsin(n_above sin theta_i / n_below)``, ``phi = 180``), backward for
-    ``g < 0``, which the BRDF sees around the retro-direction (``theta_i``, ``phi = 0``).
+    ``(1 - |g|)`` radians (at half maximum ``0.77 (1 - |g|) / sqrt(|g|)``). A table sees
+    it around three directions:
+
+    - forward (``g > 0``) in the BTDF, around the unscattered beam (outside angle
+      ``arcsin(n_above sin theta_i / n_below)``, ``phi = 180``);
+    - backward (``g < 0``) in the BRDF, around the retro-direction (``theta_i``,
+      ``phi = 0``);
+    - forward in the BRDF at grazing incidence, where a slight turn upward leaves an
+      index-matched layer at ``theta_o -> 90``, ``phi = 180`` (only when the incident
+      light runs within some 20 half-widths of the horizon inside the layer, and the
+      layer's escape cone reaches the horizon that closely).
+
     A Gauss rule on a bin several degrees wide misses such a peak (7 % at ``g = 0.999`` on
     5-degree bins). Pieces graded geometrically toward the peak, of widths ``e, 3 e,
     9 e, ...`` out to the bin width with ``e`` the peak's half-width seen outside (a layer's
@@ -903,26 +911,34 @@ def _peak_breakpoints(
     ``log(bin width / e)``. In ``phi`` the half-width is ``e / sin(theta_peak)``; at
     normal incidence the peak sits at the pole and ``phi`` needs no pieces.
 
-    Returns ``((), ())`` where no layer has ``|g| >= PEAK_G`` on the side's peak.
+    Returns ``((), ())`` where no layer has such a peak (``|g| < PEAK_G``).
     """
-    sign = -1.0 if reflect else 1.0
     n_ext = n[0] if reflect else n[-1]
+    peaks: list[tuple[float, float, float]] = []  # (sin theta_peak outside, phi, e radians)
     s_out = sin_i if reflect else n[0] * sin_i / n[-1]
-    if s_out >= 1.0:  # no unscattered direction leaves below
+    if s_out < 1.0:  # a direction of the unscattered light leaves on this side
+        widths = []
+        for gk, nk in zip(g, n[1:-1], strict=True):
+            s_k = n_ext * s_out / nk
+            if (-gk if reflect else gk) >= PEAK_G and s_k < 1.0:
+                widths.append(0.5 * (1.0 - abs(gk)) * nk * np.sqrt(1.0 - s_k * s_k) / n_ext)
+        if widths:
+            peaks.append((s_out, 0.0 if reflect else 180.0, min(widths)))
+    if reflect:
+        widths = []
+        for gk, nk in zip(g, n[1:-1], strict=True):
+            s_k = n[0] * sin_i / nk
+            if gk < PEAK_G or s_k >= 1.0:
+                continue
+            d = 0.5 * (1.0 - gk)
+            below = np.arccos(s_k)  # the light's angle below the horizon inside the layer
+            above = np.arccos(min(1.0, n[0] / nk))  # the escape cone's gap to the horizon
+            if below + above < 40.0 * d:
+                widths.append(d)
+        if widths:
+            peaks.append((1.0, 180.0, min(widths)))
+    if not peaks:
         return (), ()
-    widths = []
-    for gk, nk in zip(g, n[1:-1], strict=True):
-        if sign * gk < PEAK_G:
-            continue
-        s_k = n_ext * s_out / nk
-        if s_k >= 1.0:
-            continue
-        widths.append(0.5 * (1.0 - abs(gk)) * nk * np.sqrt(1.0 - s_k * s_k) / n_ext)
-    if not widths:
-        return (), ()
-    e = min(widths)  # radians
-    theta_p = float(np.degrees(np.arcsin(s_out)))
-    phi_p = 0.0 if reflect else 180.0
 
     def graded(centre: float, e_deg: float, lo: float, hi: float, span: float) -> list[float]:
         out = [centre]
@@ -933,13 +949,16 @@ def _peak_breakpoints(
         return out
 
     t_span = float(np.max(np.diff(t_edges)))
-    t_bps = graded(theta_p, float(np.degrees(e)), 0.0, 90.0, t_span)
-    p_bps: list[float] = []
-    if s_out > 0.0:
-        e_phi = float(np.degrees(e / s_out))
-        p_span = float(np.max(np.diff(p_edges)))
-        if e_phi < p_span:
-            p_bps = graded(phi_p, e_phi, 0.0, 180.0, p_span)
+    p_span = float(np.max(np.diff(p_edges)))
+    t_bps: set[float] = set()
+    p_bps: set[float] = set()
+    for s_p, phi_p, e in peaks:
+        theta_p = float(np.degrees(np.arcsin(s_p)))
+        t_bps.update(graded(theta_p, float(np.degrees(e)), 0.0, 90.0, t_span))
+        if s_p > 0.0:
+            e_phi = float(np.degrees(e / s_p))
+            if e_phi < p_span:
+                p_bps.update(graded(phi_p, e_phi, 0.0, 180.0, p_span))
     return tuple(sorted(t_bps)), tuple(sorted(p_bps))
 
 
@@ -1020,8 +1039,9 @@ def single_scatter_brdf_table(
 
     The ``theta_o`` intervals are split at the critical angles ``arcsin(n_k / n_above)``
     of the layers with ``n_k < n_above``, where a layer's contribution switches off, and,
-    for layers with ``g <= -PEAK_G``, into pieces graded toward the backscattering peak
-    (in ``theta_o`` and ``phi``, :func:`_peak_breakpoints`). The result is
+    for layers with ``|g| >= PEAK_G``, into pieces graded toward the phase function's peak
+    where the table sees it (backscattering; forward scattering at grazing incidence; in
+    ``theta_o`` and ``phi``, :func:`_peak_breakpoints`). The result is
     :func:`bin_average` of :func:`single_scatter_brdf` with these breakpoints (same nodes
     and weights), evaluated by a numba kernel that computes the
     light's internal directions once, the viewer's once per ``theta_o`` node and only the

@@ -1073,6 +1073,7 @@ def test_single_scatter_tables_invalid_arguments():
         (0.999, 1.0, [0.0, 3.0, 40.0], "btdf"),  # forward peak: the unscattered beam's bin
         (0.999, 1.5, [30.0, 75.0], "btdf"),  # refracted out of the stack
         (-0.999, 1.0, [0.0, 30.0], "brdf"),  # backward peak: the retro-direction
+        (0.999, None, [89.9, 89.99], "brdf"),  # forward peak leaving at grazing (n = 1)
     ],
 )
 def test_tables_resolve_a_phase_function_peak_narrower_than_a_bin(
@@ -1084,7 +1085,10 @@ def test_tables_resolve_a_phase_function_peak_narrower_than_a_bin(
     of the same integrand, so they must agree far below any Monte Carlo precision (1e-8
     of the table's largest value). The plain 16-point rule, refinement off, misses by
     percents, so this check has teeth."""
-    stack = Stack([Layer(optical_depth=1.0, albedo=0.9, g=g, n=1.4)], n_below=n_below)
+    if n_below is None:  # semi-infinite, index-matched to the medium above
+        stack = Stack([Layer(optical_depth=math.inf, albedo=0.9, g=g, n=1.0)])
+    else:
+        stack = Stack([Layer(optical_depth=1.0, albedo=0.9, g=g, n=1.4)], n_below=n_below)
     to, ph = np.linspace(0.0, 90.0, 19), np.linspace(0.0, 180.0, 13)
     table = getattr(an, f"single_scatter_{side}_table")
     refined = table(stack, theta_i, to, ph)
