@@ -1264,7 +1264,9 @@ def chandrasekhar_h(
     ``_h_nodes``) and extended to any ``mu`` by Nystrom interpolation, i.e. by evaluating
     the right-hand side with the node values. The result satisfies ``H(0) = 1`` and the
     zeroth-moment identity ``(a/2) int_0^1 H dmu = 1 - sqrt(1 - a)``; its error is about
-    1e-14 for ``n_nodes = 200`` over ``mu`` in [0, 1] and ``a`` in [0, 1].
+    1e-14 for ``n_nodes = 200`` over ``mu`` in [1e-4, 1] and ``a`` in [0, 1], growing near
+    ``mu = 0`` where the kernel ``1 / (mu + mu')`` peaks between the nodes (about 1e-10 at
+    ``mu = 1e-8``, against an independent integral representation).
 
     Parameters
     ----------
