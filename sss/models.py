@@ -713,10 +713,11 @@ def directional_albedo(
     quadratures, in :math:`\mu_o = \cos\theta_o` and in :math:`\phi`. With ``levels = 0``
     each is a single ``n_theta`` / ``n_phi`` point rule: exact for Lambert, about 1e-10
     relative with the defaults for smooth lobes (Phong and Blinn-Phong with
-    :math:`n \gtrsim 2`). Integrands with kinks converge algebraically only: the clamp
-    :math:`\max(R \cdot V, 0)^n` for :math:`n \sim 1` and the min of the Cook-Torrance
-    :math:`G` give errors of about 2e-5 to 5e-5 relative with the defaults (1e-5 with 128
-    points). For sharp lobes (large Phong exponents,
+    :math:`n \gtrsim 4`; 1e-9 at grazing incidence). Integrands with kinks converge
+    algebraically only: the clamp :math:`\max(R \cdot V, 0)^n` for :math:`n \sim 1` and
+    the min of the Cook-Torrance :math:`G` give errors of about 2e-5 to 5e-5 relative with
+    the defaults (1e-5 with 128 points); at :math:`n = 2` the clamp's second derivative
+    jumps (3e-8 to 3e-7 relative). For sharp lobes (large Phong exponents,
     small roughness) pass ``levels > 0``: each axis is then split into ``levels``
     geometrically graded panels (width ratio 1/4) on each side of the mirror direction
     (:math:`\mu_o = \cos\theta_i`, :math:`\phi = 180` deg), each with ``n_theta`` /
@@ -745,7 +746,14 @@ def directional_albedo(
     >>> round(directional_albedo("lambert", 40.0, albedo=0.3), 12)
     0.3
     """
-    func = MODELS[model].func if isinstance(model, str) else model
+    if isinstance(model, str):
+        if model not in MODELS:
+            raise ValueError(f"model = {model!r} is not one of the allowed names {sorted(MODELS)}")
+        func = MODELS[model].func
+    elif callable(model):
+        func = model
+    else:
+        raise ValueError(f"model must be one of {sorted(MODELS)} or a callable, got {model!r}")
     ti = _check_theta("theta_i", theta_i)
     for name, value in (("n_theta", n_theta), ("n_phi", n_phi)):
         if int(value) != value or value < 1:

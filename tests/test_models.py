@@ -449,6 +449,8 @@ BAD_CALLS = [
     ("theta_i", lambda: directional_albedo("lambert", 91.0, albedo=0.5)),
     ("n_theta", lambda: directional_albedo("lambert", 10.0, n_theta=0, albedo=0.5)),
     ("levels", lambda: directional_albedo("lambert", 10.0, levels=-1, albedo=0.5)),
+    ("model", lambda: directional_albedo("blinn_phong", 10.0, k_d=0.1, k_s=0.5, n=2)),
+    ("model", lambda: directional_albedo(3, 10.0)),
 ]
 
 
