@@ -18,6 +18,7 @@ from mc_helpers import run
 from sss import Layer, Stack, analytic
 from sss.auto import solve
 from sss.diffusion import ModelRangeError, dipole_reflectance, dipole_slab, validity
+from sss.engine import NEE_MAX_ABS_G
 
 INF = math.inf
 BINS = {"theta_o_bins": 6, "phi_bins": 4}
@@ -68,6 +69,10 @@ def _finite(*arrays):
 @pytest.mark.parametrize("estimator", ["binned", "next-event"])
 def test_monte_carlo_is_finite_and_conserves_energy(name, estimator):
     stack, theta = SCENES[name]
+    if estimator == "next-event" and max(abs(lay.g) for lay in stack.layers) > NEE_MAX_ABS_G:
+        with pytest.raises(ValueError, match="outside allowed range .* for estimator"):
+            run(stack, [theta], 10, seed=17, estimator=estimator, **BINS)
+        return  # refused: its variance is out of reach there
     photons = 400 if name == "long-walks" else 3_000
     res = run(stack, [theta], photons, seed=17, estimator=estimator,
               max_interactions=20_000, **BINS)  # fmt: skip
