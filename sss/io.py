@@ -81,6 +81,7 @@ import h5py
 import numpy as np
 
 from .fresnel import critical_angle, reflectance
+from .kernel import KERNEL_REVISION
 from .result import NEE_ORDER_FIELDS, NEE_TABLE_FIELDS, TABLE_FIELDS, TOTAL_FIELDS, Result
 from .stack import Layer, Stack
 
@@ -396,6 +397,15 @@ def _config_diff(old: str, new: str, limit: int = 5) -> str:
              for k in keys[:limit]]  # fmt: skip
     more = f"; and {len(keys) - limit} more key(s)" if len(keys) > limit else ""
     return "; ".join(parts) + more
+
+
+def _revision_conflict(what: str, revision: int) -> str:
+    return (
+        f"{what} was computed by revision {revision} of the photon walk, this sss runs "
+        f"revision {KERNEL_REVISION} (sss.kernel.KERNEL_REVISION): the cases still to do "
+        "would not match an uninterrupted run; use --overwrite to recompute it, or another "
+        "--out"
+    )
 
 
 def _fsync_file(path: Path) -> None:
@@ -1327,6 +1337,11 @@ class ResultWriter:
                     f"{self.path} has format_version {attrs['format_version']!r}, this sss "
                     f"writes {FORMAT_VERSION!r}; use --overwrite or another --out"
                 )
+            revision = int(attrs.get("kernel_revision", 1))  # files before it: revision 1
+            if revision != KERNEL_REVISION and not self._read_only:  # reading is fine
+                raise ResultFileConflict(
+                    _revision_conflict(f"the existing file {self.path}", revision)
+                )
             if str(attrs["config_toml"]) != self.config_toml:
                 raise self._conflict(
                     f"the existing file {self.path}",
@@ -1385,6 +1400,14 @@ class ResultWriter:
         if meta is None:  # empty, or killed while writing its header: nothing committed
             return
         mismatch = self._journal_mismatch(meta)
+        revision = int(meta.get("kernel_revision", 1))
+        if (
+            not self._main_ours
+            and mismatch is None
+            and revision != KERNEL_REVISION
+            and not self._read_only
+        ):
+            raise ResultFileConflict(_revision_conflict(f"the journal {jp}", revision))
         if self._main_ours:
             if mismatch is not None or str(meta.get("run_id")) != self._run_id:
                 return  # left over from another run: the main file is authoritative
@@ -1467,6 +1490,7 @@ class ResultWriter:
             "run_id": self._run_id,
             "created": self._created,
             "format_version": FORMAT_VERSION,
+            "kernel_revision": KERNEL_REVISION,
             "n_cases": self.n_cases,
             "length_unit": self.length_unit,
             "config_toml": self.config_toml,
@@ -1966,6 +1990,7 @@ class ResultWriter:
         a["Conventions"] = "CF-1.8"
         a["title"] = "sss subsurface-scattering results"
         a["format_version"] = FORMAT_VERSION
+        a["kernel_revision"] = np.int64(KERNEL_REVISION)
         a["sss_version"] = _sss_version()
         a["config_toml"] = self.config_toml
         a["run_id"] = self._run_id

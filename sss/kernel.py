@@ -55,10 +55,17 @@ __all__ = [
     "scatter",
     "N_SCALARS",
     "CHUNK_SIZE",
+    "KERNEL_REVISION",
 ]
 
 #: Photons per chunk (one random stream each). Part of the result's identity.
 CHUNK_SIZE = 4096
+
+#: Revision of the walk's numbers, raised with every change that alters the tallies of a
+#: given seed (part of the result's identity: results files store it, and a file of
+#: another revision is not resumed, so that one file never mixes cases of two walks).
+#: 2: directions near the normal are rotated about themselves (:func:`scatter`).
+KERNEL_REVISION = 2
 
 #: Russian roulette: packets below this weight survive with probability 1/ROULETTE_M.
 ROULETTE_THRESHOLD = 1e-4

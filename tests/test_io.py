@@ -925,3 +925,33 @@ def test_conflict_message_names_the_keys_that_differ(tmp_path):
     msg = r"\(simulation\.seed: 1 in the file, 2 now; layer\.0\.g: 0\.5 in the file, 0\.9 now\)"
     with pytest.raises(ResultFileConflict, match=msg):
         ResultWriter(path, new, 1)
+
+
+def test_a_file_of_another_walk_revision_is_not_resumed(tmp_path, monkeypatch):
+    """Files and journals store sss.kernel.KERNEL_REVISION; one made by another revision of
+    the walk (or before the attribute existed: revision 1) is not resumed, so that a file
+    never mixes cases of two walks; --overwrite replaces it."""
+    from sss.kernel import KERNEL_REVISION
+
+    path = tmp_path / "r.h5"
+    with ResultWriter(path, CONFIG, 3) as w:
+        commit_case(w, 0)
+    assert load(path).attrs["kernel_revision"] == KERNEL_REVISION
+    with h5py.File(path, "r+") as f:
+        del f.attrs["kernel_revision"]  # as a file written before the attribute
+    msg = rf"computed by revision 1 of the photon walk, this sss runs revision {KERNEL_REVISION}"
+    with pytest.raises(ResultFileConflict, match=msg + r".*--overwrite"):
+        ResultWriter(path, CONFIG, 3)
+    ResultWriter(path, CONFIG, 3, overwrite=True).close()
+    # a journal alone (killed before any snapshot) of another revision
+    only = tmp_path / "j.h5"
+    w = ResultWriter(only, CONFIG, 3, commit_interval_s=3600.0)
+    commit_case(w, 0)
+    _kill(w)
+    only.unlink(missing_ok=True)
+    assert only.with_name(only.name + ".journal").exists()
+    monkeypatch.setattr("sss.io.KERNEL_REVISION", KERNEL_REVISION + 1)  # a later sss
+    msg = rf"the journal .*computed by revision {KERNEL_REVISION} of the photon walk"
+    with pytest.raises(ResultFileConflict, match=msg):
+        ResultWriter(only, CONFIG, 3)
+    assert load(only).done.tolist() == [True, False, False]  # reading it is fine
