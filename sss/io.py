@@ -75,7 +75,7 @@ import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import h5py
 import numpy as np
@@ -736,8 +736,10 @@ def _batch_record(
 #   u32 s, s bytes of JSON {"arr": [[name, dtype, shape, offset], ...], "size"} (the
 #   arrays: a column of all the record's cases per variable, then the shared grid),
 #   zero padding to a multiple of 8, then the ``size`` bytes of the arrays.
-# A record cut short by a kill fails its length or checksum test; it and anything after
-# it are ignored (and truncated at the next commit).
+# A record cut short by a kill, or damaged, fails its length or checksum test and is
+# skipped; reading goes on at the next intact record (its magic and both checksums), so a
+# damaged record costs only its own cases. Bytes after the last intact record are
+# truncated at the next commit.
 
 _JMAGIC = b"SSSJ"
 _JVERSION = 2
@@ -897,12 +899,54 @@ class _OldJournalError(ValueError):
         self.version = version
 
 
-def _scan_journal(path: Path) -> tuple[dict[str, Any] | None, dict[int, tuple[int, int]], int, int]:
-    """Read a journal: ``(header meta or None, {case: (offset, length) of its record},
-    valid end, size)``.
+class _JournalScan(NamedTuple):
+    """What :func:`_scan_journal` found in a journal file."""
 
-    Reading stops at the first record that is incomplete or fails a checksum; ``valid
-    end`` is the byte offset after the last good record (0 when even the header is bad).
+    meta: dict[str, Any] | None  # the header's metadata; None when it is missing or damaged
+    records: dict[int, tuple[int, int]]  # case -> (offset, length) of its record's payload
+    end: int  # the byte offset after the last intact record
+    size: int  # the file's size
+    skipped: int  # bytes of damaged records between intact ones (before ``end``)
+
+
+def _record_at(fd: int, pos: int, size: int) -> tuple[int, int, bytes] | None:
+    """``(case, version, payload)`` of an intact record at ``pos``, or None."""
+    head = _pread(fd, _JHEAD.size, pos) if pos + _JHEAD.size <= size else b""
+    if len(head) < _JHEAD.size:
+        return None
+    magic, version, case, length, crc, head_crc = _JHEAD.unpack(head)
+    if magic != _JMAGIC or zlib.crc32(head[: _JHEAD_CRC.size]) != head_crc:
+        return None
+    if length > size - pos - _JHEAD.size:
+        return None
+    payload = _pread(fd, length, pos + _JHEAD.size)
+    if len(payload) < length or zlib.crc32(payload) != crc:
+        return None
+    return case, version, payload
+
+
+def _next_magic(fd: int, start: int, size: int, window: int = 1 << 20) -> int | None:
+    """Offset of the next record magic at or after ``start``, or None."""
+    pos = start
+    while pos < size:
+        chunk = _pread(fd, min(window, size - pos), pos)
+        k = chunk.find(_JMAGIC)
+        if k >= 0:
+            return pos + k
+        if len(chunk) < len(_JMAGIC):
+            return None
+        pos += len(chunk) - len(_JMAGIC) + 1
+    return None
+
+
+def _scan_journal(path: Path) -> _JournalScan:
+    """Read a journal: its header, the records of its intact cases, where they end.
+
+    A record that is incomplete or fails a checksum is skipped, and reading goes on at
+    the next intact record (found by its magic and checksums): a damaged record costs
+    only its own cases. Bytes after the last intact record (a write cut short by a
+    kill) are reported through ``end < size``, damaged bytes between intact records
+    through ``skipped``.
 
     Raises
     ------
@@ -913,47 +957,43 @@ def _scan_journal(path: Path) -> tuple[dict[str, Any] | None, dict[int, tuple[in
     meta: dict[str, Any] | None = None
     records: dict[int, tuple[int, int]] = {}
     end = 0
+    skipped = 0
     fd = os.open(path, os.O_RDONLY | getattr(os, "O_BINARY", 0))
     try:
         size = os.fstat(fd).st_size
         pos = 0
         while pos + _JHEAD.size <= size:
-            head = _pread(fd, _JHEAD.size, pos)
-            if len(head) < _JHEAD.size:
-                break
-            magic, version, case, length, crc, head_crc = _JHEAD.unpack(head)
-            if magic != _JMAGIC or zlib.crc32(head[: _JHEAD_CRC.size]) != head_crc:
-                break
-            if version != _JVERSION and pos == 0:
-                raise _OldJournalError(version)
-            if version != _JVERSION or length > size - pos - _JHEAD.size:
-                break
-            payload = _pread(fd, length, pos + _JHEAD.size)
-            if len(payload) < length or zlib.crc32(payload) != crc:
-                break
-            if meta is None:
-                if case != _JHEADER_CASE:
-                    break
+            rec = _record_at(fd, pos, size)
+            if rec is not None and pos == 0 and rec[1] != _JVERSION:
+                raise _OldJournalError(rec[1])
+            good = rec is not None and rec[1] == _JVERSION
+            if good and pos == 0:  # the header
                 try:
-                    meta = json.loads(payload.decode("utf-8"))
+                    meta = json.loads(rec[2].decode("utf-8")) if rec[0] == _JHEADER_CASE else None
                 except ValueError:
-                    break
+                    meta = None
                 if not isinstance(meta, dict):
                     meta = None
-                    break
-            elif case >= 0:
+            elif good and rec[0] >= 0:
                 try:
-                    cases = [int(i) for i in _record_meta(payload)[0]["cases"]]
+                    cases = [int(i) for i in _record_meta(rec[2])[0]["cases"]]
                 except (ValueError, KeyError, TypeError, struct.error):
+                    good = False
+                else:
+                    for i in cases:
+                        records[i] = (pos + _JHEAD.size, len(rec[2]))
+            if not good:
+                nxt = _next_magic(fd, pos + 1, size)
+                if nxt is None:
                     break
-                span = (pos + _JHEAD.size, length)
-                for i in cases:
-                    records[i] = span
-            pos += _JHEAD.size + length
+                pos = nxt
+                continue
+            skipped += pos - end
+            pos += _JHEAD.size + len(rec[2])
             end = pos
     finally:
         os.close(fd)
-    return meta, records, end, size
+    return _JournalScan(meta, records, end, size, skipped)
 
 
 def _read_records(path: Path, spans: Sequence[tuple[int, int]]):
@@ -1391,14 +1431,27 @@ class ResultWriter:
         if not jp.exists():
             return
         try:
-            meta, spans, end, size = _scan_journal(jp)
+            meta, spans, end, size, skipped = _scan_journal(jp)
         except _OldJournalError as exc:
             raise ResultFileConflict(
                 f"{jp} is the journal of a run by another sss version ({exc}); finish that "
                 "run with that version, or use --overwrite to start again"
             ) from None
-        if meta is None:  # empty, or killed while writing its header: nothing committed
-            return
+        if meta is None:
+            if not spans:  # empty, or killed while writing its header: nothing committed
+                return
+            # intact records behind a damaged header: they cannot be checked against this
+            # batch, and starting again would overwrite them
+            what = (
+                f"{jp}: its header record is damaged, but it holds {len(spans)} intact "
+                "finished case(s) that cannot be checked against this config"
+            )
+            if self._read_only:
+                raise ValueError(what)
+            raise ResultFileConflict(
+                f"{what}; move it away (e.g. to {jp.name}.damaged) to start again without "
+                "them, or use --overwrite"
+            )
         mismatch = self._journal_mismatch(meta)
         revision = int(meta.get("kernel_revision", 1))
         if (
@@ -1416,10 +1469,16 @@ class ResultWriter:
         else:
             self._run_id = str(meta.get("run_id", self._run_id))
             self._created = str(meta.get("created", self._created))
+        if skipped:
+            warnings.warn(
+                f"{jp}: skipping {skipped} bytes of damaged records between intact ones "
+                "(their cases are computed again)",
+                stacklevel=4,
+            )
         if end < size and not self._read_only:
             warnings.warn(
-                f"{jp}: ignoring {size - end} bytes after the last complete record "
-                "(a write cut short by a kill); they are truncated on the next commit",
+                f"{jp}: ignoring {size - end} bytes after the last intact record (a write "
+                "cut short by a kill, or damage); they are truncated on the next commit",
                 stacklevel=4,
             )
         self._journal_ok = True
@@ -2253,7 +2312,13 @@ def _recovered_image(path: Path, journal: Path) -> bytes | None:
         attrs = _check_sss_file(path)
         config, n_cases, unit = attrs["config_toml"], attrs["n_cases"], attrs["length_unit"]
     else:
-        meta = _scan_journal(journal)[0]
+        scan = _scan_journal(journal)
+        meta = scan.meta
+        if meta is None and scan.records:
+            raise ValueError(
+                f"its header record is damaged, but it holds {len(scan.records)} intact "
+                "finished case(s) that cannot be checked"
+            )
         if meta is None or "config_toml" not in meta:
             return None
         config, n_cases, unit = meta["config_toml"], meta["n_cases"], meta["length_unit"]

@@ -371,7 +371,7 @@ def test06_torn_journal_tail_is_ignored_and_truncated(tmp_path, tail):
     else:
         extra = record[:32]
     journal.write_bytes(good + extra)
-    with pytest.warns(UserWarning, match="ignoring .* bytes after the last complete record"):
+    with pytest.warns(UserWarning, match="ignoring .* bytes after the last intact record"):
         w = ResultWriter(path, CONFIG, 6, commit_interval_s=3600.0)
     assert w.done_cases() == {0, 1, 2}
     assert load(path).done.tolist() == [True] * 3 + [False] * 3
@@ -955,3 +955,49 @@ def test_a_file_of_another_walk_revision_is_not_resumed(tmp_path, monkeypatch):
     with pytest.raises(ResultFileConflict, match=msg):
         ResultWriter(only, CONFIG, 3)
     assert load(only).done.tolist() == [True, False, False]  # reading it is fine
+
+
+def test_a_damaged_record_costs_only_its_own_cases(tmp_path):
+    """A record damaged in the middle of the journal is skipped, and the intact records
+    after it are still read (found again by their magic and checksums); a damaged header
+    in front of intact records is refused with a clear message instead of being
+    overwritten, and load() says why it ignores such a journal."""
+    path = tmp_path / "r.h5"
+    journal = Path(f"{path}.journal")
+    w = ResultWriter(path, CONFIG, 6, commit_interval_s=3600.0)
+    for i in range(4):
+        commit_case(w, i)
+    _kill(w)
+    path.unlink(missing_ok=True)
+    good = journal.read_bytes()
+    records = _journal_records(journal)
+    assert [r[0] for r in records] == [-1, 0, 1, 2, 3]
+    damaged = bytearray(good)
+    _, start, end = records[2]  # case 1
+    damaged[(start + end) // 2] ^= 0xFF
+    journal.write_bytes(bytes(damaged))
+    with pytest.warns(UserWarning, match=r"skipping \d+ bytes of damaged records between intact"):
+        w = ResultWriter(path, CONFIG, 6, commit_interval_s=3600.0)
+    assert w.done_cases() == {0, 2, 3}
+    commit_case(w, 1)
+    w.close()
+    ref = tmp_path / "ref.h5"
+    write_all(ref, 6)
+    got = load(path)
+    assert got.done.tolist() == [True] * 4 + [False] * 2
+    for i in range(4):
+        assert_same_result(got.case(i), load(ref).case(i))
+
+    # the header damaged: its intact cases are not overwritten without a word
+    journal.write_bytes(good)
+    path.unlink(missing_ok=True)
+    head = bytearray(good)
+    head[40] ^= 0xFF  # inside the header's payload
+    journal.write_bytes(bytes(head))
+    msg = r"header record is damaged, but it holds 4 intact finished case\(s\).*--overwrite"
+    with pytest.raises(ResultFileConflict, match=msg):
+        ResultWriter(path, CONFIG, 6)
+    assert journal.read_bytes() == bytes(head)  # untouched
+    with pytest.warns(UserWarning, match="ignoring the journal .*header record is damaged"):
+        with pytest.raises(FileNotFoundError):
+            load(path)
