@@ -1183,10 +1183,12 @@ def _check_sss_file(path: Path) -> dict[str, Any]:
                 raise OSError("no sss attributes")
             attrs["_info"] = _main_info(f)
     except (OSError, KeyError) as exc:
-        raise ResultFileConflict(
+        err = ResultFileConflict(
             f"{path} exists and is not an sss results file ({exc}); "
             "use --overwrite to replace it or choose another --out"
-        ) from None
+        )
+        err.reason = str(exc)  # type: ignore[attr-defined]
+        raise err from None
     return attrs
 
 
@@ -1369,9 +1371,38 @@ class ResultWriter:
             "use --overwrite to replace it or choose another --out"
         )
 
+    def _journal_matches(self) -> bool:
+        """Whether the journal has an intact header of this batch."""
+        try:
+            meta = _scan_journal(self.journal_path).meta if self.journal_path.is_file() else None
+        except (OSError, _OldJournalError):
+            return False
+        return meta is not None and self._journal_mismatch(meta) is None
+
     def _resume(self) -> None:
         if self.path.exists():
-            attrs = _check_sss_file(self.path)
+            try:
+                attrs = _check_sss_file(self.path)
+            except ResultFileConflict as exc:
+                if self.path.is_dir() or not self._journal_matches():
+                    raise
+                # a damaged snapshot of this batch, beside its journal: the cases the
+                # journal holds are taken from it, the others computed again
+                reason = getattr(exc, "reason", str(exc))
+                where = "it is left in place"
+                if not self._read_only:
+                    damaged = self.path.with_name(self.path.name + ".damaged")
+                    os.replace(self.path, damaged)
+                    where = f"it is kept as {damaged}"
+                warnings.warn(
+                    f"{self.path} is damaged ({reason}; {where}): the finished cases of its "
+                    f"journal {self.journal_path} are taken from there",
+                    stacklevel=3,
+                )
+                attrs = None
+        else:
+            attrs = None
+        if attrs is not None:
             if str(attrs["format_version"]) != FORMAT_VERSION:
                 raise ResultFileConflict(
                     f"{self.path} has format_version {attrs['format_version']!r}, this sss "
@@ -2308,8 +2339,11 @@ def load(
 
 def _recovered_image(path: Path, journal: Path) -> bytes | None:
     """The main file with the journal's extra cases, built in memory; None if none."""
-    if path.exists():
-        attrs = _check_sss_file(path)
+    try:
+        attrs = _check_sss_file(path) if path.exists() else None
+    except ResultFileConflict:  # a damaged snapshot: its journal may have every case
+        attrs = None
+    if attrs is not None:
         config, n_cases, unit = attrs["config_toml"], attrs["n_cases"], attrs["length_unit"]
     else:
         scan = _scan_journal(journal)

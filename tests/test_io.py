@@ -1001,3 +1001,32 @@ def test_a_damaged_record_costs_only_its_own_cases(tmp_path):
     with pytest.warns(UserWarning, match="ignoring the journal .*header record is damaged"):
         with pytest.raises(FileNotFoundError):
             load(path)
+
+
+def test_a_damaged_results_file_beside_its_journal_resumes_from_the_journal(tmp_path):
+    """A results file cut short (a damaged snapshot) next to an intact journal of the same
+    batch: the journal's cases are not lost. load() reads them (with a warning), and a
+    writer resumes from them, keeping the damaged file as <path>.damaged."""
+    path = tmp_path / "r.h5"
+    w = ResultWriter(path, CONFIG, 4, commit_interval_s=3600.0)
+    for i in range(3):
+        commit_case(w, i)
+    w.flush()  # a snapshot with cases 0-2
+    _kill(w)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.warns(UserWarning, match="is damaged .*taken from there"):
+        assert load(path).done.tolist() == [True, True, True, False]
+    with pytest.warns(UserWarning, match=r"is damaged .*it is kept as .*r\.h5\.damaged"):
+        w = ResultWriter(path, CONFIG, 4)
+    assert w.done_cases() == {0, 1, 2}
+    commit_case(w, 3)
+    w.close()
+    ref = tmp_path / "ref.h5"
+    write_all(ref, 4)
+    assert_same_variables(path, ref)
+    assert path.with_name("r.h5.damaged").read_bytes() == data[: len(data) // 2]
+    # without a journal, a damaged file is still refused
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ResultFileConflict, match="is not an sss results file"):
+        ResultWriter(path, CONFIG, 4)
