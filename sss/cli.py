@@ -13,6 +13,7 @@ import re
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
@@ -391,13 +392,14 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
     from .plot import plot_brdf, summary_table
 
     sim = plan.simulation
+    existed = out.is_file()
     writer = ResultWriter(
         out, plan.resolved_toml(), len(plan.cases), overwrite=args.overwrite,
         length_unit=plan.stack_settings.length_unit,
     )  # fmt: skip
     done = writer.done_cases()
     todo = [c for c in plan.cases if c.index not in done]
-    any_todo = bool(todo)
+    any_todo = bool(todo) or not existed  # else the file is kept as it was
     quiet = args.quiet
     if done and not quiet:
         if todo:
@@ -483,6 +485,11 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
     return EXIT_OK
 
 
+def _plain_warning(message, category, filename, lineno, line=None) -> str:  # noqa: ANN001
+    """Warnings of a run as ``warning: ...`` lines, without source lines."""
+    return f"warning: {message}\n"
+
+
 def quiet_openmp() -> None:
     """Let idle OpenMP threads sleep instead of spinning (``OMP_WAIT_POLICY=PASSIVE``,
     unless the environment sets it).
@@ -499,6 +506,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``run_sim.py``; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
     quiet_openmp()
+    warnings.formatwarning = _plain_warning
     if argv and argv[0] in SUBCOMMANDS:  # run_sim.py infer ... / run_sim.py study ...
         import importlib
 
@@ -535,11 +543,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if os.environ.get("SSS_DEBUG"):
             raise
         journal = out.with_name(out.name + ".journal")
-        kept = (
-            f"finished cases are kept in {out}; rerun the same command to resume"
-            if out.exists() or journal.exists()
-            else f"no case was finished, nothing was written to {out}"
-        )
+        if journal.exists():
+            both = f" and {out} (sss.io.load reads both)" if out.exists() else ""
+            kept = f"finished cases are kept in {journal}{both}; rerun the same command to resume"
+        elif out.exists():
+            kept = f"finished cases are kept in {out}; rerun the same command to resume"
+        else:
+            kept = f"no case was finished, nothing was written to {out}"
         print(
             f"error: run failed: {type(exc).__name__}: {exc} ({kept}; set SSS_DEBUG=1 for "
             "the traceback)",

@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import datetime as _dt
+import errno
 import functools
 import hashlib
 import importlib.metadata
@@ -406,6 +407,49 @@ def _revision_conflict(what: str, revision: int) -> str:
         "would not match an uninterrupted run; use --overwrite to recompute it, or another "
         "--out"
     )
+
+
+#: Free space to keep on the results file's file system beyond what a staging write or a
+#: snapshot needs: HDF5 must never meet a full disk in the middle of a write (it cannot
+#: close such a file cleanly); the journal, plain appends, can.
+SPACE_MARGIN = 16 << 20
+
+
+def _ensure_space(directory: Path, nbytes: int) -> None:
+    """Raise ``OSError(ENOSPC)`` unless ``nbytes`` plus :data:`SPACE_MARGIN` are free."""
+    try:
+        free = shutil.disk_usage(directory).free
+    except OSError:
+        return
+    if free < nbytes + SPACE_MARGIN:
+        raise OSError(
+            errno.ENOSPC,
+            f"{free} bytes free in {directory}, {nbytes} needed plus a margin of "
+            f"{SPACE_MARGIN} bytes",
+        )
+
+
+def _discard_h5(f: h5py.File, path: Path) -> None:
+    """Close an HDF5 file being written, whatever state a failed write left it in, and
+    remove it (a staging file or a snapshot image: the journal has its cases).
+
+    Its bytes are freed first (truncated to 0 through its descriptor), so that the close,
+    which writes the file's metadata, does not fail again on a full disk; a close that
+    fails all the same is left to the operating system, not to the garbage collector of
+    dangling HDF5 objects at exit.
+    """
+    try:
+        os.ftruncate(f.id.get_vfd_handle(), 0)
+    except Exception:  # noqa: BLE001 (already closed, or no descriptor)
+        pass
+    try:
+        f.close()
+    except Exception:  # noqa: BLE001
+        pass
+    try:
+        path.unlink()
+    except OSError:
+        pass
 
 
 def _fsync_file(path: Path) -> None:
@@ -1649,6 +1693,7 @@ class ResultWriter:
         if self._stage_failed:
             return
         try:
+            _ensure_space(self.path.parent, sum(b.row_bytes * len(b.cases) for b in batches))
             if self._stage is None:
                 self._stage_open()
             else:
@@ -1657,15 +1702,20 @@ class ResultWriter:
             # the data on disk now, while the kernel runs (the final fsync has less to do)
             os.fsync(self._stage.id.get_vfd_handle())
         except Exception as exc:  # noqa: BLE001 (an optimization; the journal has the data)
-            self._drop_stage()
-            self._stage_failed = True
-            warnings.warn(
-                f"{self.stage_path}: {exc}; the results file is built from the journal",
-                stacklevel=3,
-            )
+            self._stage_broke(exc)
         except BaseException:
             self._drop_stage()
             raise
+
+    def _stage_broke(self, exc: Exception) -> None:
+        """Give up the staging file after ``exc`` (e.g. a full disk), with a warning: the
+        main file is built from the journal instead, to the end of this writer."""
+        self._drop_stage()
+        self._stage_failed = True
+        warnings.warn(
+            f"{self.stage_path}: {exc}; the results file is built from the journal",
+            stacklevel=4,
+        )
 
     def _stage_open(self) -> None:
         """Start the staging file: the main file's image with every finished case."""
@@ -1679,13 +1729,14 @@ class ResultWriter:
 
     def _drop_stage(self) -> None:
         f, self._stage = self._stage, None
+        if f is not None:  # free its bytes before its datasets close (they write)
+            try:
+                os.ftruncate(f.id.get_vfd_handle(), 0)
+            except Exception:  # noqa: BLE001
+                pass
         self._stage_handles, self._stage_by_path = {}, {}
         if f is not None:
-            try:
-                f.close()
-            finally:
-                if self.stage_path.exists():
-                    self.stage_path.unlink()
+            _discard_h5(f, self.stage_path)
 
     def _prepare_image(self, target: Path) -> bool:
         """Make way for a new image of the main file at ``target``: True when it starts
@@ -1843,19 +1894,22 @@ class ResultWriter:
                 _fsync_file(self.path)
             return
         start = time.monotonic()
-        if self._stage is not None:  # a copy of the staging file, which has every case
-            self._finish(self._stage, self._stage_handles, self._stage_by_path)
-            self._stage.flush()
+        try:
+            by_path = self._write_image()
+            if sync:
+                _fsync_file(self.tmp_path)
+        except BaseException as exc:
             if self.tmp_path.exists():
                 self.tmp_path.unlink()
-            shutil.copyfile(self.stage_path, self.tmp_path)
-            by_path = dict(self._stage_by_path)
-        else:
-            new = self._prepare_image(self.tmp_path)
-            with h5py.File(self.tmp_path, "w" if new else "r+") as f:
-                by_path = self._fill(f, new)
-        if sync:
-            _fsync_file(self.tmp_path)
+            if isinstance(exc, OSError):
+                raise OSError(
+                    exc.errno,
+                    f"cannot write the results file {self.path} ({exc.strerror or exc}); "
+                    f"its finished cases are safe in the journal {self.journal_path}, which "
+                    "sss.io.load reads; once the problem is fixed, rerunning the same command "
+                    "writes the file",
+                ) from exc
+            raise
         os.replace(self.tmp_path, self.path)
         if sync:
             _fsync_dir(self.path.parent)
@@ -1864,6 +1918,33 @@ class ResultWriter:
         self._next_rebuild = time.monotonic() + max(
             self.commit_interval_s, _REBUILD_WAIT_FACTOR * took
         )
+
+    def _write_image(self) -> dict[str, str]:
+        """Write the next main file at ``tmp_path``: a copy of the staging file, which has
+        every case, or (without one, or when it fails) an image built from the journal.
+        Returns its swept-parameter variables (config path -> name)."""
+        if self._stage is not None:
+            try:
+                _ensure_space(self.path.parent, os.path.getsize(self.stage_path))
+                self._finish(self._stage, self._stage_handles, self._stage_by_path)
+                self._stage.flush()
+                if self.tmp_path.exists():
+                    self.tmp_path.unlink()
+                shutil.copyfile(self.stage_path, self.tmp_path)
+                return dict(self._stage_by_path)
+            except Exception as exc:  # noqa: BLE001 (an optimization; the journal has the data)
+                self._stage_broke(exc)
+        main = os.path.getsize(self.path) if self._main_ours and self.path.exists() else 0
+        _ensure_space(self.path.parent, main + self._jend)
+        new = self._prepare_image(self.tmp_path)
+        f = h5py.File(self.tmp_path, "w" if new else "r+")
+        try:
+            by_path = self._fill(f, new)
+            f.close()
+        except BaseException:
+            _discard_h5(f, self.tmp_path)
+            raise
+        return by_path
 
     def _replaced(self, by_path: dict[str, str]) -> None:
         """Bookkeeping after the main file was replaced by an image with every case."""
@@ -1886,17 +1967,23 @@ class ResultWriter:
             self._unlock()
 
     def _close_files(self) -> None:
+        done = False
         if self._stage is not None:  # the staging file becomes the main file
-            f = self._stage
-            self._finish(f, self._stage_handles, self._stage_by_path)
-            by_path = dict(self._stage_by_path)
-            self._stage = None
-            f.close()
-            _fsync_file(self.stage_path)
-            os.replace(self.stage_path, self.path)
-            _fsync_dir(self.path.parent)
-            self._replaced(by_path)
-        else:
+            try:
+                f = self._stage
+                self._finish(f, self._stage_handles, self._stage_by_path)
+                by_path = dict(self._stage_by_path)
+                f.close()
+                self._stage = None
+                _fsync_file(self.stage_path)
+                os.replace(self.stage_path, self.path)
+                done = True
+            except Exception as exc:  # noqa: BLE001 (then the file is built from the journal)
+                self._stage_broke(exc)
+            if done:
+                _fsync_dir(self.path.parent)
+                self._replaced(by_path)
+        if not done:
             self._rebuild(sync=True)
         self._close_journal()
         if self._main_ours and self.path.exists() and self.journal_path.exists():

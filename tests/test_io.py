@@ -1030,3 +1030,40 @@ def test_a_damaged_results_file_beside_its_journal_resumes_from_the_journal(tmp_
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(ResultFileConflict, match="is not an sss results file"):
         ResultWriter(path, CONFIG, 4)
+
+
+def test_a_full_disk_keeps_the_cases_in_the_journal_and_fails_cleanly(tmp_path, monkeypatch):
+    """Too little free space for the staging file or a snapshot (simulated by the free
+    space reported): HDF5 is never left to meet a full disk mid-write. The staging file
+    is given up with a warning, the final snapshot fails with a clear OSError naming the
+    journal, nothing but the journal is left, load() reads every case from it, and once
+    there is room a rerun writes the file, equal to an uninterrupted run."""
+    import shutil as sh
+
+    real = sh.disk_usage
+    room = {"free": 1 << 20}  # 1 MiB: less than the margin
+
+    def disk_usage(path):
+        u = real(path)
+        return type(u)(u.total, u.total - room["free"], room["free"])
+
+    monkeypatch.setattr("sss.io.shutil.disk_usage", disk_usage)
+    path = tmp_path / "r.h5"
+    w = ResultWriter(path, CONFIG, 4)
+    full = r"cannot write the results file .*safe in the journal"
+    with pytest.warns(UserWarning, match=r"\.stage: \[Errno 28\] .* bytes free .*built from the "):
+        with pytest.raises(OSError, match=full):  # the first snapshot, at the first commit
+            commit_case(w, 0)
+    with pytest.raises(OSError, match=full):
+        w.close()
+    del w
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.h5.journal"]
+    assert load(path).done.tolist() == [True, False, False, False]
+    room["free"] = 1 << 40
+    with ResultWriter(path, CONFIG, 4) as w2:
+        assert w2.done_cases() == {0}
+        for i in range(1, 4):
+            commit_case(w2, i)
+    ref = tmp_path / "ref.h5"
+    write_all(ref, 4)
+    assert_same_variables(path, ref)
