@@ -273,7 +273,8 @@ class DaskExecutor:
         cores; any other value is the address of a running scheduler
         (``tcp://HOST:PORT``), whose workers use the numba threads they were started with.
     workers : int, optional
-        Worker processes of the LocalCluster (default: 2, at most the core count).
+        Worker processes of the LocalCluster (default: 2, or the core count if smaller).
+        More workers than cores share them, with one numba thread each.
     """
 
     def __init__(self, scheduler: str, workers: int | None = None) -> None:
@@ -285,15 +286,27 @@ class DaskExecutor:
             cores = os.cpu_count() or 1
             n = workers or min(2, cores)
             share = max(1, cores // n)
-            # set before the worker interpreter starts: numba reads it once, on import
-            with dask.config.set({"distributed.nanny.pre-spawn-environ.NUMBA_NUM_THREADS": share}):
-                self._cluster = LocalCluster(
-                    n_workers=n,
-                    threads_per_worker=1,
-                    processes=True,
-                    host="127.0.0.1",
-                    dashboard_address=None,
-                )
+            # set before the worker interpreters start (numba reads it once, on import).
+            # distributed's pre-spawn environment is written into this process's
+            # environment, where it would then override the share of a later cluster: so
+            # it is set here for the spawn only, and the caller's value restored after.
+            old = os.environ.get("NUMBA_NUM_THREADS")
+            os.environ["NUMBA_NUM_THREADS"] = str(share)
+            try:
+                key = "distributed.nanny.pre-spawn-environ.NUMBA_NUM_THREADS"
+                with dask.config.set({key: share}):
+                    self._cluster = LocalCluster(
+                        n_workers=n,
+                        threads_per_worker=1,
+                        processes=True,
+                        host="127.0.0.1",
+                        dashboard_address=None,
+                    )
+            finally:
+                if old is None:
+                    os.environ.pop("NUMBA_NUM_THREADS", None)
+                else:
+                    os.environ["NUMBA_NUM_THREADS"] = old
             self.client = Client(self._cluster)
         else:
             self.client = Client(scheduler, timeout="10s")

@@ -283,3 +283,27 @@ def _count_calls(monkeypatch, name: str) -> dict:
 
     monkeypatch.setattr(engine, name, counted)
     return calls
+
+
+def test_each_local_cluster_gives_its_workers_their_share_of_the_cores():
+    """Workers get NUMBA_NUM_THREADS = cores // workers, also for a second cluster made in
+    the same process (distributed writes its pre-spawn environment into this process's,
+    where it would override the next cluster's share), and this process's own setting is
+    left as it was."""
+    import os
+
+    pytest.importorskip("dask.distributed")
+    from sss.executor import DaskExecutor
+
+    cores = os.cpu_count() or 1
+    before = os.environ.get("NUMBA_NUM_THREADS")
+    for n in (1, 2):
+        ex = DaskExecutor("local", n)
+        try:
+            seen = ex.worker_threads()
+        finally:
+            ex.close()
+        assert len(seen) == n
+        share = max(1, cores // n)
+        assert all(v == share for v in seen.values()), seen
+        assert os.environ.get("NUMBA_NUM_THREADS") == before
