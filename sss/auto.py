@@ -132,7 +132,24 @@ def simplify(stack: Stack, tolerance: float) -> tuple[Stack, list[str]]:
 
 @dataclass
 class Choice:
-    """The method picked for a scene and why."""
+    """The method picked for a scene and why (see :func:`choose`).
+
+    Attributes
+    ----------
+    method : str
+        ``"single-scattering"``, ``"diffusion"`` or ``"monte-carlo"``.
+    reason : str
+        Why this method was picked, in words (copied to ``Result.info["reason"]``).
+    stack : Stack
+        The simplified scene the method runs on (:func:`simplify`).
+    notes : list of str
+        One note per simplification made (empty when none).
+    estimates : dict of str to float
+        Error estimates read off the stability map, keyed ``"single.R"``,
+        ``"single.table"``, ``"diffusion.R"``, ``"diffusion.table"``: relative errors
+        (dimensionless), ``inf`` outside the charted range; empty when the method was
+        named rather than chosen.
+    """
 
     method: str
     reason: str
@@ -158,6 +175,12 @@ def choose(stack: Stack, theta_i, tolerance: float, stability_map=None) -> Choic
     Returns
     -------
     Choice
+        The method, the reason, the simplified scene, its notes and the map's estimates.
+
+    Raises
+    ------
+    ValueError
+        When ``tolerance`` is outside (0, 1).
     """
     from . import diffusion, stability
 
@@ -210,6 +233,29 @@ def analytic_result(stack: Stack, theta_i, theta_o_bins: int, phi_bins: int, max
     ``info``); ``R_diffuse``/``T_diffuse`` integrate the tables; the unscattered terms are
     exact (:func:`sss.analytic.unscattered`); ``absorbed`` holds the remainder, so the
     ledger closes by construction (``info["absorbed"]`` says so).
+
+    Parameters
+    ----------
+    stack : Stack
+        The scene the tables were computed for.
+    theta_i : float or sequence of float
+        Incident polar angles, degrees in [0, 90), ``T`` of them.
+    theta_o_bins, phi_bins : int
+        Uniform bins ``O`` over polar angle [0, 90] degrees and ``P`` over the folded
+        relative azimuth [0, 180] degrees; must match the tables.
+    max_order : int
+        Entries ``K`` of the by-order tables (zero except order 1 of single scattering).
+    method : str
+        ``"single-scattering"`` or ``"diffusion"``, stored as ``Result.method``.
+    brdf, btdf : numpy.ndarray
+        The model's BRDF and BTDF bin averages, 1/sr, ``(T, O, P)``.
+    info : dict
+        Notes for ``Result.info`` (copied, with ``"absorbed"`` added).
+
+    Returns
+    -------
+    Result
+        Zero standard errors, ``photons = 0``, ``seed = 0``, ``rng = "none"``.
     """
     from . import analytic
     from .result import Result
@@ -280,14 +326,42 @@ def solve(
         methods, of the standard errors of ``R_diffuse`` and the BRDF table for Monte Carlo.
     max_photons : int
         Photon cap per incident angle for Monte Carlo.
+    seed : int
+        Seed of the random streams (Monte Carlo only), in [0, 2**63 - 1].
+    theta_o_bins : int
+        Uniform polar bins over [0, 90] degrees (1..1000).
+    phi_bins : int
+        Uniform relative-azimuth bins over the folded [0, 180] degrees (1..1000).
+    max_order : int
+        Scattering orders tallied separately; the last entry collects orders
+        ``>= max_order`` (1..1000).
+    threads : int, optional
+        Numba threads for Monte Carlo (all cores by default; the result does not depend
+        on it).
     method : str
         ``"auto"`` or one of :data:`METHODS` to force a method (a cheap method outside its
         valid range raises :class:`sss.diffusion.ModelRangeError`).
+    stability_map : sss.stability.StabilityMap, optional
+        Map of the cheap methods' errors for ``method="auto"``; defaults to the map
+        shipped with sss.
+    progress : callable, optional
+        Called with the number of photons finished after each parallel batch (Monte
+        Carlo only).
 
     Returns
     -------
     Result
-        With ``method`` and ``info["reason"]``, ``info["notes"]``, ``info["error_estimates"]``.
+        With ``method`` (``"monte-carlo"``, ``"single-scattering"`` or ``"diffusion"``)
+        and ``info["reason"]``, ``info["notes"]``, ``info["error_estimates"]``; Monte Carlo
+        results also carry ``info["converged"]`` and ``info["relative_error"]``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``method``, a ``tolerance`` outside (0, 1) (``method="auto"`` or
+        Monte Carlo), or a Monte Carlo argument outside its allowed range.
+    sss.diffusion.ModelRangeError
+        When ``method="diffusion"`` is forced on a scene outside the model's range.
     """
     from . import analytic, diffusion
     from .engine import simulate_to_precision

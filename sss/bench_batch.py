@@ -249,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cases", type=int, default=1000, help="cases in the sweep (>= 10)")
     p.add_argument("--photons", type=int, default=10_000, help="photons per case (>= 100)")
     p.add_argument("--rounds", type=int, default=3, help="rounds; best of them (>= 1)")
-    p.add_argument("--out", type=Path, default=Path("results/bench_batch.json"))
+    p.add_argument("--out", type=Path, default=Path("results/bench_batch.json"), help="JSON output")
     args = p.parse_args(argv)
     if args.rounds < 1:
         p.error(f"--rounds = {args.rounds} outside allowed range >= 1")

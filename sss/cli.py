@@ -136,14 +136,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--workers", type=_positive_int("--workers"), default=None,
         help="in-process: numba threads; with --scheduler local: worker processes "
-        "(each gets NUMBA_NUM_THREADS = cores / workers)",
+        "(each gets NUMBA_NUM_THREADS = cores / workers); ignored with a tcp:// scheduler "
+        "(its workers are as started); method = auto and the cheap models run in-process",
     )  # fmt: skip
     p.add_argument(
         "--scheduler", type=_scheduler, default=None, metavar="local|ADDRESS",
         help="run on Dask: 'local' starts a LocalCluster on this machine, tcp://HOST:PORT "
         "uses a running cluster (e.g. one started by dask-jobqueue on SLURM)",
     )  # fmt: skip
-    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
     p.add_argument(
         "--overwrite", action="store_true",
         help="replace an existing result file instead of resuming it",
@@ -277,8 +278,9 @@ def _kernel_cached() -> bool:
         return False
 
 
-def _run_models(plan, cases, writer, quiet: bool) -> None:
-    """Cases under ``method = auto`` or a forced cheap model (:func:`sss.auto.solve`)."""
+def _run_models(plan, cases, writer, quiet: bool, threads: int | None) -> None:
+    """Cases under ``method = auto`` or a forced cheap model (:func:`sss.auto.solve`),
+    in this process (Monte Carlo rounds of ``auto`` on ``threads`` numba threads)."""
     from . import analytic
     from .auto import solve
 
@@ -287,7 +289,7 @@ def _run_models(plan, cases, writer, quiet: bool) -> None:
         res = solve(
             case.stack, sim.theta_i, sim.tolerance, max_photons=sim.max_photons,
             seed=sim.seed + case.index, theta_o_bins=sim.theta_o_bins, phi_bins=sim.phi_bins,
-            max_order=sim.max_order, threads=sim.threads, method=sim.method,
+            max_order=sim.max_order, threads=threads, method=sim.method,
         )  # fmt: skip
         res.info["case_label"] = case.label
         edges = (res.theta_o_edges, res.phi_edges)
@@ -409,11 +411,11 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
                 f"nothing to compute: all {len(plan.cases)} case(s) already done in {out} "
                 "(--overwrite computes them again)"
             )
+    threads = args.workers if args.scheduler is None and args.workers else sim.threads
     if sim.method != "monte-carlo":  # cheap models, or auto: per case, in this process
-        _run_models(plan, todo, writer, quiet)
+        _run_models(plan, todo, writer, quiet, threads)
         todo = []
     case_plans = plan_cases(plan, todo)
-    threads = args.workers if args.scheduler is None and args.workers else sim.threads
     prog = _Progress(sum(p.photons * p.theta_i.size for _, p in case_plans), len(todo), quiet)
     if case_plans and not _kernel_cached():
         prog.log("compiling the numba kernel (first run only; cached afterwards) ...")

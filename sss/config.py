@@ -241,8 +241,9 @@ SCHEMA: tuple[KeySpec, ...] = (
     KeySpec("simulation", "method", "choice", "monte-carlo",
             "Solver. `auto` picks the cheapest model whose error the stability map bounds "
             "below `tolerance` (single scattering, diffusion, else Monte Carlo run until its "
-            "standard errors meet `tolerance`); the others force a model (a cheap model "
-            "outside its valid range is an error).", choices=METHODS),
+            "standard errors meet `tolerance`); the others force a model (`diffusion` "
+            "outside its valid range is an error; a forced `single-scattering` always runs "
+            "and gives the order-1 light only, however high the albedo).", choices=METHODS),
     KeySpec("simulation", "tolerance", "float", 0.01,
             "Relative accuracy asked of `method = \"auto\"` (and of the forced cheap "
             "models' simplifications).", lo=0.0, hi=1.0, lo_open=True, hi_open=True),
@@ -1750,7 +1751,7 @@ and change any key on the command line with `--set KEY=VALUE` (VALUE is read as 
 the number of cases, photons and a rough interaction count without simulating. To check files
 from Python: `sss.config.load_config(path, overrides=[...])`.
 
-Conventions (see `shared/PHYSICS.md`): z points up, layer 0 is the top layer; angles are in
+Conventions (see `docs/PHYSICS.md`): z points up, layer 0 is the top layer; angles are in
 degrees; lengths are in `length_unit` and coefficients in 1/`length_unit`.
 
 All problems of a file are reported together, one per line, as

@@ -136,6 +136,45 @@ class RunPlan:
     angle's total is the sum of its groups in group order (added as they complete, see
     :class:`Reduced`). Any executor that computes whole groups (threads, processes, Dask
     workers) therefore reproduces the in-process result bit for bit.
+
+    Built by :func:`plan_run`; the attributes are the checked arguments of
+    :func:`simulate` and the stack's kernel arrays.
+
+    Attributes
+    ----------
+    stack : Stack
+        The layered medium.
+    theta_i : numpy.ndarray
+        Incident polar angles, degrees in [0, 90), ``(T,)``.
+    cos_i : numpy.ndarray
+        Their cosines (dimensionless), ``(T,)``.
+    photons : int
+        Photons per incident angle.
+    seed : int
+        Seed of the random streams.
+    theta_o_bins, phi_bins : int
+        Table bins ``O`` over polar angle [0, 90] degrees and ``P`` over the folded
+        relative azimuth [0, 180] degrees.
+    max_order : int
+        Scattering-order entries ``K`` (the last collects orders ``>= K``).
+    max_interactions : int
+        Cap on interactions per photon.
+    tau, albedo, g : numpy.ndarray
+        Per layer, ``(L,)``: optical depth (dimensionless, ``inf`` for a semi-infinite
+        last layer), single-scattering albedo and Henyey-Greenstein asymmetry
+        (dimensionless).
+    n : numpy.ndarray
+        Refractive indices ``[n_above, n_0, ..., n_{L-1}, n_below]`` (dimensionless),
+        ``(L + 2,)``.
+    estimator : str
+        ``"binned"`` or ``"next-event"``.
+    esc_top, esc_bottom : numpy.ndarray
+        Packed escape tables ``(L, 10, O)`` toward the bin-centre directions above and
+        below (:meth:`sss.escape.EscapeTables.pack`); zero placeholders ``(1, 10, 1)``
+        unless ``estimator == "next-event"``.
+    cos_phi, sin_phi : numpy.ndarray
+        Cosine and sine of the azimuth bin centres, ``(P,)``; zero placeholders ``(1,)``
+        unless ``estimator == "next-event"``.
     """
 
     stack: Stack
@@ -239,6 +278,34 @@ def plan_run(
 ) -> RunPlan:
     """Validate the arguments of :func:`simulate` and lay out chunks and groups.
 
+    Parameters
+    ----------
+    stack : Stack
+        The layered medium.
+    theta_i : float or sequence of float
+        Incident polar angles in degrees, each in [0, 90).
+    photons : int
+        Photons per incident angle, 1..:data:`MAX_PHOTONS`.
+    seed : int
+        Seed of the random streams, in [0, 2**63 - 1].
+    theta_o_bins : int
+        Uniform polar bins over [0, 90] degrees (1..1000).
+    phi_bins : int
+        Uniform relative-azimuth bins over the folded [0, 180] degrees (1..1000).
+    max_order : int
+        Scattering orders tallied separately, the last collecting ``>= max_order``
+        (1..1000).
+    max_interactions : int
+        Cap on interactions per photon (>= 1).
+    estimator : {"binned", "next-event"}
+        Table estimator (see :func:`simulate`); ``"next-event"`` needs
+        ``|g| <= NEE_MAX_ABS_G`` in every layer and computes the escape tables.
+
+    Returns
+    -------
+    RunPlan
+        The checked run and its chunk/group layout.
+
     Raises
     ------
     ValueError
@@ -289,7 +356,23 @@ def plan_run(
 
 
 def check_threads(threads: int | None) -> int | None:
-    """Validate a thread count against ``numba.config.NUMBA_NUM_THREADS``."""
+    """Validate a thread count against ``numba.config.NUMBA_NUM_THREADS``.
+
+    Parameters
+    ----------
+    threads : int or None
+        Numba threads, 1..``numba.config.NUMBA_NUM_THREADS``; None for all.
+
+    Returns
+    -------
+    int or None
+        The count as an ``int``, or None.
+
+    Raises
+    ------
+    ValueError
+        Naming the allowed range.
+    """
     if threads is None:
         return None
     return _check_int("threads", threads, 1, numba.config.NUMBA_NUM_THREADS)
@@ -434,7 +517,20 @@ _RUN_BATCHES = 16
 def tally_bytes(
     theta_o_bins: int, phi_bins: int, max_order: int, n_layers: int, nee: bool = False
 ) -> int:
-    """Bytes of one chunk's (or one group's) tally arrays, :meth:`RunPlan.empty_tally`."""
+    """Bytes of one chunk's (or one group's) tally arrays, :meth:`RunPlan.empty_tally`.
+
+    Parameters
+    ----------
+    theta_o_bins, phi_bins, max_order, n_layers : int
+        Table layout ``O``, ``P``, ``K`` and layer count ``L``.
+    nee : bool
+        Whether the next-event arrays are full size (else placeholders).
+
+    Returns
+    -------
+    int
+        Bytes (float64 cells).
+    """
     o, p, k = theta_o_bins, phi_bins, max_order
     cells = (8 + 2 * k) * o * p + kernel.N_SCALARS + 2 * n_layers
     cells += (8 + 2 * k) * o * p if nee else 8 + 2
@@ -472,6 +568,20 @@ def memory_floor(
     and the running sum of each angle, and the result's tables (about one tally per
     angle). Sweeps and large runs hold a few more; so this is a lower bound, used to
     refuse a table layout that cannot fit in memory before anything runs.
+
+    Parameters
+    ----------
+    theta_o_bins, phi_bins, max_order, n_layers : int
+        Table layout ``O``, ``P``, ``K`` and layer count ``L``.
+    n_angles : int
+        Incident angles ``T`` of the case.
+    nee : bool
+        Whether the next-event estimator is on.
+
+    Returns
+    -------
+    int
+        Bytes.
     """
     slot = tally_bytes(theta_o_bins, phi_bins, max_order, n_layers, nee)
     return slot * (_batch_chunks(slot) + 1 + 2 * n_angles)
@@ -494,6 +604,28 @@ def run_many(
     the canonical sum); a group whose last chunk has run and that is the next group of
     its angle is added into the angle's :class:`Reduced` prefix. ``done(i)`` is called
     once the last listed chunk of plan ``i`` ran.
+
+    Parameters
+    ----------
+    plans : sequence of RunPlan
+        The plans, alike in ``theta_o_bins``, ``phi_bins``, ``max_order``, layer count,
+        ``estimator`` and ``max_interactions``.
+    chunks : sequence of (int, int, int)
+        ``(plan index, angle index, chunk index)`` triples, run in this order.
+    outs : sequence of dict
+        One tally dict per plan (as :func:`run_groups` returns), changed in place.
+    threads : int, optional
+        Numba threads for this call (the tallies do not depend on it).
+    progress : callable, optional
+        Called with the number of photons finished after each parallel batch.
+    done : callable, optional
+        Called with a plan index once the last of its listed chunks has run.
+
+    Raises
+    ------
+    ValueError
+        When the plans differ in table layout, layers, estimator or interaction cap, or a
+        chunk belongs to a group already added into its angle's reduced prefix.
     """
     first = plans[0]
     for p in plans[1:]:
@@ -565,6 +697,21 @@ def table_relative_error(values: np.ndarray, stderr: np.ndarray, omega: np.ndarr
     ``sqrt(sum_b Omega_b se_b^2 / sum_b Omega_b f_b^2)``: the L2 norm of the error over the
     norm of the table, with each bin counted by the projected solid angle it covers (so
     near-grazing bins with few photons do not dominate). ``inf`` for an all-zero table.
+
+    Parameters
+    ----------
+    values : numpy.ndarray
+        Table values ``f_b``, 1/sr, e.g. ``(O, P)``.
+    stderr : numpy.ndarray
+        Their standard errors ``se_b``, 1/sr, same shape.
+    omega : numpy.ndarray
+        Projected solid angle ``Omega_b`` of each bin, sr, same shape (or broadcastable).
+
+    Returns
+    -------
+    float
+        Relative standard error of the table (dimensionless); ``inf`` when
+        ``sum_b Omega_b f_b^2 == 0``.
     """
     num = float(np.sum(omega * stderr**2))
     den = float(np.sum(omega * values**2))
@@ -596,12 +743,42 @@ def simulate_to_precision(
 
     Parameters
     ----------
+    stack : Stack
+        The layered medium.
+    theta_i : float or sequence of float
+        Incident polar angles in degrees, each in [0, 90).
     tolerance : float
-        Target relative standard error, in (0, 1).
+        Target relative standard error (dimensionless), in (0, 1).
     max_photons : int
         Photon cap per incident angle, 1..:data:`MAX_PHOTONS`.
+    seed : int
+        Seed of the random streams, in [0, 2**63 - 1].
+    theta_o_bins : int
+        Uniform polar bins over [0, 90] degrees (1..1000).
+    phi_bins : int
+        Uniform relative-azimuth bins over the folded [0, 180] degrees (1..1000).
+    max_order : int
+        Scattering orders tallied separately, the last collecting ``>= max_order``
+        (1..1000).
+    threads : int, optional
+        Numba threads (1..``numba.config.NUMBA_NUM_THREADS``); all cores by default.
+        The result does not depend on it.
+    max_interactions : int
+        Cap on interactions per photon (>= 1); truncated weight goes to the ledger.
+    progress : callable, optional
+        Called with the number of photons finished after each parallel batch.
 
-    Other parameters are those of :func:`simulate`.
+    Returns
+    -------
+    Result
+        Binned tables (1/sr) of the photons run, as :func:`simulate` returns them, with
+        ``info["converged"]`` (bool), ``info["relative_error"]`` (the largest of the two
+        relative errors over the angles, dimensionless) and ``info["tolerance"]``.
+
+    Raises
+    ------
+    ValueError
+        Naming the argument and its allowed range.
     """
     if not (isinstance(tolerance, (int, float)) and 0.0 < tolerance < 1.0):
         raise ValueError(f"tolerance = {tolerance!r} outside allowed range (0, 1)")
@@ -640,10 +817,26 @@ def simulate_to_precision(
 def assemble(plan: RunPlan, group_tallies: dict, wall_time: float) -> Result:
     """Reduce group tallies in canonical order and build the :class:`Result`.
 
+    Parameters
+    ----------
+    plan : RunPlan
+        The run the tallies belong to.
+    group_tallies : dict
+        Tally dict of the run (as :func:`run_groups` or :func:`run_many` fill it, or
+        merged from several jobs): every group of the plan, by ``(angle, group)`` key or
+        in the angle's :class:`Reduced` prefix.
+    wall_time : float
+        Seconds the run took, stored as ``Result.wall_time``.
+
+    Returns
+    -------
+    Result
+        Tables in 1/sr with standard errors, totals and the energy ledger.
+
     Raises
     ------
     ValueError
-        When a group of the plan is missing.
+        When a group of the plan is missing, or an angle has more groups than the plan.
     """
     return assemble_many([plan], [group_tallies], [wall_time])[0]
 
@@ -657,10 +850,24 @@ def assemble_many(
     array operation per table for all of them; every number is that of
     :func:`assemble` (the same operations, element by element).
 
+    Parameters
+    ----------
+    plans : sequence of RunPlan
+        The runs.
+    group_tallies : sequence of dict
+        The tally dict of each run (see :func:`assemble`).
+    wall_times : sequence of float
+        Seconds each run took.
+
+    Returns
+    -------
+    list of Result
+        One result per plan, in the order of ``plans``.
+
     Raises
     ------
     ValueError
-        When a group of a plan is missing.
+        When a group of a plan is missing, or an angle has more groups than its plan.
     """
     out: list[Result | None] = [None] * len(plans)
     alike: dict[tuple, list[int]] = {}

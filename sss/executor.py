@@ -25,7 +25,18 @@ __all__ = ["Job", "InProcessExecutor", "DaskExecutor", "split_jobs", "JOB_GROUPS
 
 @dataclass(frozen=True)
 class Job:
-    """Part of a case: its run plan and the ``(angle, group)`` keys to compute."""
+    """Part of a case: its run plan and the ``(angle, group)`` keys to compute.
+
+    Attributes
+    ----------
+    case_index : int
+        Index of the case in the batch.
+    plan : RunPlan
+        The case's run plan (:func:`sss.engine.plan_run`).
+    groups : tuple of (int, int)
+        ``(angle index, group index)`` keys of the groups this job computes, in
+        reduction order.
+    """
 
     case_index: int
     plan: RunPlan
@@ -56,6 +67,11 @@ def split_jobs(case_plans: Sequence[tuple[int, RunPlan]], workers: int) -> list[
         Case index and plan of each case to run.
     workers : int
         Number of parallel workers the jobs are for (>= 1).
+
+    Returns
+    -------
+    list of Job
+        The jobs, case by case in the given order, a case's parts in reduction order.
     """
     jobs = []
     split = len(case_plans) < workers
@@ -73,7 +89,24 @@ def split_jobs(case_plans: Sequence[tuple[int, RunPlan]], workers: int) -> list[
 
 
 def run_job(job: Job, threads: int | None = None, progress=None):
-    """Compute a job's group tallies (runs on whichever worker gets the job)."""
+    """Compute a job's group tallies (runs on whichever worker gets the job).
+
+    Parameters
+    ----------
+    job : Job
+        The job.
+    threads : int, optional
+        Numba threads (the tallies do not depend on it).
+    progress : callable, optional
+        Called with the number of photons finished after each parallel batch.
+
+    Returns
+    -------
+    tallies : dict
+        The job's group tallies (:func:`sss.engine.run_groups`).
+    seconds : float
+        Wall-clock time of the computation, s.
+    """
     from .engine import run_groups
 
     t0 = time.perf_counter()

@@ -54,7 +54,7 @@ def refracted_cos(cos_i: float, n1: float, n2: float) -> float:
     cos_i : float
         Cosine of the incidence angle in the medium of index ``n1`` (0..1).
     n1, n2 : float
-        Refractive indices of the incident and the transmitting medium.
+        Refractive indices of the incident and the transmitting medium (dimensionless).
 
     Returns
     -------
@@ -72,10 +72,18 @@ def refracted_cos(cos_i: float, n1: float, n2: float) -> float:
 def fresnel_crossing(cos_i: float, n1: float, n2: float) -> tuple[float, float]:
     """Unpolarized reflectance and refracted cosine in one evaluation (kernel helper).
 
+    Parameters
+    ----------
+    cos_i : float
+        Cosine of the incidence angle in the medium of index ``n1`` (0..1).
+    n1, n2 : float
+        Refractive indices of the incident and the transmitting medium (dimensionless).
+
     Returns
     -------
     tuple of float
-        ``(F, cos_t)``; ``(1.0, -1.0)`` under total internal reflection.
+        ``(F, cos_t)``: power reflectance (dimensionless) and cosine of the refracted
+        direction; ``(1.0, -1.0)`` under total internal reflection.
     """
     cos_t = refracted_cos(cos_i, n1, n2)
     if cos_t < 0.0:
@@ -92,6 +100,14 @@ def fresnel_fraction(cos_i: float, eta: float) -> tuple[float, float, float]:
     ``A, B = eta c_1 -+ c_2`` and ``C, D = c_1 -+ eta c_2``, ``r_s = A / B``,
     ``r_p = C / D`` and ``F = (A^2 D^2 + C^2 B^2) / (2 B^2 D^2)``, so that a uniform
     ``xi`` reflects when ``xi * den < num``.
+
+    Parameters
+    ----------
+    cos_i : float
+        Cosine of the incidence angle in the incident medium (0..1).
+    eta : float
+        Index ratio ``n1 / n2`` of the incident over the transmitting medium
+        (dimensionless).
 
     Returns
     -------
@@ -159,7 +175,7 @@ def fresnel_reflectance(cos_i: float, n1: float, n2: float) -> float:
     cos_i : float
         Cosine of the incidence angle in the medium of index ``n1`` (0..1).
     n1, n2 : float
-        Refractive indices of the incident and the transmitting medium.
+        Refractive indices of the incident and the transmitting medium (dimensionless).
 
     Returns
     -------
@@ -217,12 +233,17 @@ def reflectance(cos_i, n1, n2):
     cos_i : array_like
         Cosine of the incidence angle in medium ``n1`` (0..1).
     n1, n2 : array_like
-        Refractive indices of the incident and transmitting media (> 0).
+        Refractive indices of the incident and transmitting media (dimensionless, > 0).
 
     Returns
     -------
     float or numpy.ndarray
         Power reflectance (dimensionless), the broadcast shape of the inputs.
+
+    Raises
+    ------
+    ValueError
+        When a cosine is outside [0, 1] or an index outside (0, inf).
 
     Examples
     --------
@@ -238,10 +259,23 @@ def reflectance(cos_i, n1, n2):
 def reflectance_sp(cos_i, n1, n2):
     """s- and p-polarized Fresnel reflectances for array arguments (broadcast).
 
+    Parameters
+    ----------
+    cos_i : array_like
+        Cosine of the incidence angle in medium ``n1`` (0..1).
+    n1, n2 : array_like
+        Refractive indices of the incident and transmitting media (dimensionless, > 0).
+
     Returns
     -------
     tuple
-        ``(R_s, R_p)``, each of the broadcast shape (dimensionless).
+        ``(R_s, R_p)``, each of the broadcast shape (dimensionless); both 1 under total
+        internal reflection.
+
+    Raises
+    ------
+    ValueError
+        When a cosine is outside [0, 1] or an index outside (0, inf).
     """
     c, a, b, shape = _broadcast(cos_i, n1, n2)
     out_s = np.empty(c.size)
@@ -251,13 +285,50 @@ def reflectance_sp(cos_i, n1, n2):
 
 
 def transmittance(cos_i, n1, n2):
-    """Fresnel power transmittance ``1 - F`` for array arguments (dimensionless)."""
+    """Fresnel power transmittance ``1 - F`` for array arguments (dimensionless).
+
+    Parameters
+    ----------
+    cos_i : array_like
+        Cosine of the incidence angle in medium ``n1`` (0..1).
+    n1, n2 : array_like
+        Refractive indices of the incident and transmitting media (dimensionless, > 0).
+
+    Returns
+    -------
+    float or numpy.ndarray
+        ``1 - reflectance(cos_i, n1, n2)``, of the broadcast shape; 0 under total
+        internal reflection.
+
+    Raises
+    ------
+    ValueError
+        When a cosine is outside [0, 1] or an index outside (0, inf).
+    """
     r = reflectance(cos_i, n1, n2)
     return 1.0 - r
 
 
 def refracted_cosine(cos_i, n1, n2):
-    """Cosine of the refracted direction for array arguments; NaN-free, -1 under TIR."""
+    """Cosine of the refracted direction for array arguments; NaN-free, -1 under TIR.
+
+    Parameters
+    ----------
+    cos_i : array_like
+        Cosine of the incidence angle in medium ``n1`` (0..1).
+    n1, n2 : array_like
+        Refractive indices of the incident and transmitting media (dimensionless, > 0).
+
+    Returns
+    -------
+    float or numpy.ndarray
+        ``cos_t`` (0..1) of the broadcast shape; -1 under total internal reflection.
+
+    Raises
+    ------
+    ValueError
+        When a cosine is outside [0, 1] or an index outside (0, inf).
+    """
     c, a, b, shape = _broadcast(cos_i, n1, n2)
     out = np.empty(c.size)
     _refracted_cos_loop(c, a, b, out)
@@ -267,7 +338,22 @@ def refracted_cosine(cos_i, n1, n2):
 def critical_angle(n1: float, n2: float) -> float:
     """Critical angle in degrees for light going from index ``n1`` into ``n2``.
 
-    Returns 90.0 when ``n1 <= n2`` (no total internal reflection).
+    Parameters
+    ----------
+    n1, n2 : float
+        Refractive indices of the incident and the transmitting medium (dimensionless,
+        > 0).
+
+    Returns
+    -------
+    float
+        ``arcsin(n2 / n1)`` in degrees, in (0, 90); 90.0 when ``n1 <= n2`` (no total
+        internal reflection).
+
+    Raises
+    ------
+    ValueError
+        When an index is outside (0, inf).
     """
     if not (0.0 < n1 < np.inf and 0.0 < n2 < np.inf):
         raise ValueError("refractive indices n1, n2 must lie in (0, inf)")
@@ -284,9 +370,10 @@ def conductor_reflectance(cos_i, n1, n2_complex):
     cos_i : array_like
         Cosine of the incidence angle in the dielectric of real index ``n1`` (0..1).
     n1 : float
-        Real index of the incident medium.
-    n2_complex : complex
-        Complex index ``n + i k`` of the conductor (``k >= 0`` absorbs).
+        Real index of the incident medium (dimensionless, > 0).
+    n2_complex : complex or array_like of complex
+        Complex index ``n + i k`` of the conductor (dimensionless, ``n > 0``;
+        ``k >= 0`` absorbs).
 
     Returns
     -------
@@ -311,12 +398,27 @@ def conductor_reflectance(cos_i, n1, n2_complex):
 
 
 def seed_fresnel(theta_i, mu):
-    """The lecture notes' Fresnel formula, kept as a reference.
+    """Takes ``theta_i`` in RADIANS (unlike the rest of sss): the notes' Fresnel formula.
 
+    The lecture notes' formula, kept as a reference:
     ``F = 1/2 [sin^2(p - t)/sin^2(p + t) + tan^2(p - t)/tan^2(p + t)]`` with ``p`` the
     incidence angle (radians) and ``sin t = sin p / mu``. It is 0/0 at normal incidence
     (limit ``((mu - 1)/(mu + 1))^2``, also for ``mu = 1``); this function evaluates it
     literally and returns NaN there. Use :func:`reflectance` instead.
+
+    Parameters
+    ----------
+    theta_i : float or array_like
+        Incidence angle ``p`` in **radians** (not degrees), in [0, pi/2].
+    mu : float
+        Relative index ``n2 / n1`` of the transmitting over the incident medium
+        (dimensionless, > 0).
+
+    Returns
+    -------
+    float or numpy.ndarray
+        Unpolarized power reflectance (dimensionless), the shape of ``theta_i``; NaN at
+        normal incidence and past the critical angle (``sin p > mu``).
     """
     p = np.asarray(theta_i, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):

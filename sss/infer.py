@@ -974,6 +974,25 @@ class Surrogate:
     Built by :func:`load_surrogate`. See the module docstring for the interpolation, its
     variance and its error term.
 
+    Parameters
+    ----------
+    path : pathlib.Path
+        The sweep table the values come from (kept for messages).
+    unknowns : sequence of Unknown
+        The axes, in the order of the prior config.
+    nodes : sequence of numpy.ndarray
+        Grid nodes per axis, natural units (those of the swept parameter), increasing;
+        ``n_k`` nodes on axis ``k``, at least :data:`MIN_GRID_POINTS`.
+    brdf : numpy.ndarray
+        BRDF table at every grid node, 1/sr, ``(n_1, ..., n_d, T, O, P)``.
+    variance : numpy.ndarray
+        Its Monte Carlo variance (squared standard error), 1/sr^2, same shape.
+    theta_i : numpy.ndarray
+        Incident angles of the table, degrees, ``(T,)``.
+    theta_o_edges, phi_edges : numpy.ndarray
+        Polar and folded relative-azimuth bin edges, degrees, ``(O + 1,)`` and
+        ``(P + 1,)``.
+
     Attributes
     ----------
     path : pathlib.Path
@@ -986,6 +1005,12 @@ class Surrogate:
         Incident angles of the table, degrees.
     theta_o_edges, phi_edges : numpy.ndarray
         The bins, degrees.
+    shape : tuple of int
+        Nodes per axis, ``(n_1, ..., n_d)``.
+    reason : str
+        One line describing the model (table and grid), for reports.
+    kind : str
+        ``"surrogate"`` (class attribute).
     """
 
     kind = "surrogate"

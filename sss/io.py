@@ -2204,6 +2204,18 @@ class ResultWriter:
 class Results:
     """The arrays of a results file in memory.
 
+    Usually made by :func:`load`, which also takes the finished cases of a journal.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The results file written by :class:`ResultWriter`.
+    _image : bytes, optional
+        Private: the bytes of an HDF5 file to read instead of ``path`` (the file with
+        the journal's cases added, made by :func:`load`); ``path`` then only names it.
+    variables : sequence of str, optional
+        Read only these variables (and ``case``, ``case_done``); all by default.
+
     Attributes
     ----------
     path : pathlib.Path

@@ -480,10 +480,41 @@ def run_block(
     just before its walk, so they need not be initialized (and are in the cache when the
     walk writes them).
 
-    ``nee`` (last, keyword): also score the next-event estimator. Left out, it is the
-    constant False of a separate compilation (numba compiles an omitted argument as its
-    default), whose walk has no estimator code at all (about 2% faster on shallow scenes),
-    and compiled only when first used, like the estimator's.
+    Parameters
+    ----------
+    tau, albedo, g : numpy.ndarray
+        Per scene and layer, ``(S, L)``: optical depth (dimensionless, ``inf`` allowed
+        for the last layer), single-scattering albedo and HG asymmetry (dimensionless).
+    n : numpy.ndarray
+        Refractive indices ``[n_above, n_0, ..., n_{L-1}, n_below]`` per scene
+        (dimensionless), ``(S, L + 2)``.
+    task_scene : numpy.ndarray
+        Scene index of each chunk, int64 ``(B,)``.
+    task_cos_i : numpy.ndarray
+        Cosine of each chunk's incident polar angle outside the stack, ``(B,)``.
+    task_photons : numpy.ndarray
+        Photons of each chunk, int64 ``(B,)``.
+    task_seed, task_stream : numpy.ndarray
+        Random stream key ``(seed, stream_id)`` of each chunk, int64 ``(B,)``.
+    max_order : int
+        Scattering-order entries ``K`` (the last collects orders ``>= K``).
+    max_interactions : int
+        Cap on interactions per photon.
+    tab, order, scalars, absorbed : numpy.ndarray
+        Tally slots ``(B, O, P, 8)``, ``(B, 2, K, O, P)``, ``(B, N_SCALARS)`` and
+        ``(B, 2, L)`` (layouts in the module docstring), overwritten.
+    esc_top, esc_bottom : numpy.ndarray
+        Packed escape tables per scene, ``(S, L, 10, O)`` (used only with ``nee``).
+    cos_phi, sin_phi : numpy.ndarray
+        Cosine and sine of the azimuth bin centres, ``(P,)`` (used only with ``nee``).
+    nee_tab, nee_order : numpy.ndarray
+        Next-event slots ``(B, 8, O, P)`` and ``(B, 2, K, O, P)``, overwritten; with
+        ``nee`` off, placeholders of size 1 per chunk.
+    nee : bool, optional
+        Also score the next-event estimator (last, keyword). Left out, it is the
+        constant False of a separate compilation (numba compiles an omitted argument as
+        its default), whose walk has no estimator code at all (about 2% faster on shallow
+        scenes), and compiled only when first used, like the estimator's.
     """
     for b in prange(task_cos_i.shape[0]):
         k = task_scene[b]
@@ -530,7 +561,17 @@ def _add_into(acc, part):
 def add_slots(tab, order, scalars, absorbed, nee_tab, nee_order, s_tab, s_order, s_scalars,
               s_absorbed, s_nee_tab, s_nee_order, k0, k1):  # fmt: skip
     """Add the chunk slots ``k0 .. k1 - 1`` of a block, one after the other, into one
-    group's tallies (the canonical chunk-order sum of :func:`sss.engine.run_many`)."""
+    group's tallies (the canonical chunk-order sum of :func:`sss.engine.run_many`).
+
+    Parameters
+    ----------
+    tab, order, scalars, absorbed, nee_tab, nee_order : numpy.ndarray
+        One group's tally arrays (:meth:`sss.engine.RunPlan.empty_tally`), added into.
+    s_tab, s_order, s_scalars, s_absorbed, s_nee_tab, s_nee_order : numpy.ndarray
+        The block's slots of :func:`run_block` (the chunk as first axis).
+    k0, k1 : int
+        First and one past the last slot to add.
+    """
     for k in range(k0, k1):
         _add_into(tab, s_tab[k])
         _add_into(order, s_order[k])
@@ -565,6 +606,23 @@ def floor_kernel(n_chunks, interactions_per_chunk, g, seed):
     The same code as the walk (:func:`sss.rng.exponential`, :func:`scatter`), run
     from a ``prange`` like :func:`run_block` so that both are compiled alike. Used by the
     benchmark as the speed floor the engine is compared with.
+
+    Parameters
+    ----------
+    n_chunks : int
+        Packets to run, one per chunk; chunk ``c`` draws from stream ``(seed, c)``.
+    interactions_per_chunk : int
+        Free paths and scatterings of each packet.
+    g : float
+        HG asymmetry of the scatterings (dimensionless, in (-1, 1)).
+    seed : int
+        Seed of the random streams.
+
+    Returns
+    -------
+    float
+        A checksum of the final directions and paths (no physical meaning: it keeps the
+        compiler from dropping the work).
     """
     out = np.zeros(n_chunks)
     for c in prange(n_chunks):

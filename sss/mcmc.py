@@ -26,12 +26,24 @@ def chain_layout(sampler, n_steps: int, notes: list[str], what: str = "parameter
     :data:`MIN_AUTOCORR_TIMES` autocorrelation times, or a ``tau`` that could not be
     estimated, adds a note to ``notes``.
 
+    Parameters
+    ----------
+    sampler : emcee.EnsembleSampler
+        The sampler, after its run.
+    n_steps : int
+        Steps the chain ran (per walker).
+    notes : list of str
+        Warnings for the caller's result; notes are appended in place.
+    what : str
+        Word for one chain coordinate in the notes (default ``"parameter"``).
+
     Returns
     -------
     tau : numpy.ndarray
-        Integrated autocorrelation time per parameter, steps.
+        Integrated autocorrelation time per parameter, steps, as emcee estimates it
+        (entries that are not finite and positive count as not estimated).
     burn, thin : int
-        Steps discarded and thinning step.
+        Steps discarded and thinning step (>= 1).
     """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

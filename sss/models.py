@@ -1,7 +1,7 @@
 r"""Surface reflection models of the lecture notes as vectorized BRDFs.
 
-The notes the project started from (``seed/local-reflection-models.txt``, "Local
-Reflection Models") list a perfectly diffuse surface, the empirical Phong specular lobe
+The lecture notes on local reflection models the project started from list a perfectly
+diffuse surface, the empirical Phong specular lobe
 and the physically based microfacet specular term of Cook and Torrance. This module
 writes each of them as a BRDF ``f(theta_i, theta_o, phi, **params)`` in 1/sr, the
 quantity that the Monte Carlo tables of sss estimate (PHYSICS.md section 2), so that a
@@ -657,6 +657,31 @@ def cook_torrance_mixture(
     :math:`f_r = s R_s + (1 - s)\, a/\pi`. The notes' constraint :math:`s + d = 1` is
     built in, so the four parameters ``(m, n_ior, s, albedo)`` are free within box bounds
     (fitting ``d`` and ``albedo`` separately would leave only their product identifiable).
+
+    Parameters
+    ----------
+    theta_i, theta_o : array_like
+        Polar angles of the light and the viewer, degrees in [0, 90].
+    phi : array_like
+        Relative azimuth in degrees (0: light's side, 180: mirror side).
+    m : float
+        Roughness, > 0 (Beckmann rms slope, dimensionless).
+    n_ior : float
+        Refractive index of the surface (dimensionless), > 0.
+    s : float
+        Specular weight in [0, 1]; the diffuse weight is ``d = 1 - s``.
+    albedo : float
+        Diffuse albedo ``a`` of :math:`R_d = a/\pi` (dimensionless), in [0, 1].
+
+    Returns
+    -------
+    float or numpy.ndarray
+        BRDF in 1/sr, of the broadcast shape of the angles.
+
+    Raises
+    ------
+    ValueError
+        When an angle or parameter is outside its allowed range.
     """
     s_ = _check_range("s", s, 0.0, 1.0)
     return cook_torrance(theta_i, theta_o, phi, m=m, n_ior=n_ior, s=s_, d=1.0 - s_, albedo=albedo)

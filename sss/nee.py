@@ -55,13 +55,15 @@ def nee_event(
     layer : int
         Layer of the event.
     z, tau_k : float
-        Optical depth of the event below the layer's top, and the layer's optical depth.
+        Optical depth of the event below the layer's top, and the layer's optical depth
+        (dimensionless; ``tau_k`` may be ``inf``).
     ux, uy, uz : float
-        The packet's direction before scattering (``uz`` from the downward normal).
+        The packet's unit direction before scattering (``uz`` the cosine from the
+        downward normal).
     g : float
-        The layer's HG asymmetry.
+        The layer's HG asymmetry (dimensionless).
     weight : float
-        The packet's weight after absorption at this event.
+        The packet's weight after absorption at this event (dimensionless).
     direct : bool
         Whether this event starts a direct single-scatter path (first event, no
         reflection before it).
@@ -69,8 +71,16 @@ def nee_event(
         Per-photon accumulator ``(O, P)`` (the caller squares it at the photon's end).
     order_out : numpy.ndarray
         Per-order sums ``(K, O, P)``; entry ``ko`` gets the contribution.
+    ko : int
+        Order entry of this event, ``min(order, K) - 1`` (0-based; the last entry
+        collects orders ``>= K``).
     single_out : numpy.ndarray
         ``(2, O, P)`` sum and squared sum of direct single-scatter contributions.
+
+    Notes
+    -----
+    Every contribution is a BRDF/BTDF value per photon, 1/sr, at a bin centre; the
+    arrays are accumulated into in place and nothing is returned.
     """
     n_theta = esc.shape[2]
     n_phi = cos_phi.shape[0]

@@ -63,6 +63,10 @@ NEE_ORDER_FIELDS = ("brdf_nee_order", "btdf_nee_order")
 class Result:
     """Tables and totals of one simulated scene.
 
+    Tables are in 1/sr; the totals (``R_*``, ``T_*``, ``absorbed``, the ``ledger`` terms)
+    are fractions of the incident power (dimensionless); each ``*_stderr`` has the units
+    of its quantity.
+
     Attributes
     ----------
     stack : Stack
@@ -117,7 +121,9 @@ class Result:
     max_interactions : int
         Cap on interactions per photon.
     method : str
-        The method that produced the tables (``"monte-carlo"`` here).
+        The method that produced the tables: ``"monte-carlo"`` (:func:`sss.simulate`, the
+        default), or ``"single-scattering"`` or ``"diffusion"`` (deterministic models
+        picked or forced by :func:`sss.auto.solve`, with zero standard errors).
     info : dict
         Free-form notes (e.g. the reason for a method choice).
     estimator : str

@@ -60,7 +60,18 @@ _TO_DOUBLE = 1.0 / 4503599627370496.0  # 2^-52
 
 @njit(cache=True, error_model="numpy", fastmath=False)
 def splitmix64(x: np.uint64) -> np.uint64:
-    """SplitMix64 finalizer of ``x + golden`` (one output of the SplitMix64 generator)."""
+    """SplitMix64 finalizer of ``x + golden`` (one output of the SplitMix64 generator).
+
+    Parameters
+    ----------
+    x : numpy.uint64
+        The generator's state before the step (arithmetic wraps modulo 2**64).
+
+    Returns
+    -------
+    numpy.uint64
+        The output for state ``x + golden``, ``golden = 0x9E3779B97F4A7C15``.
+    """
     z = x + _GOLDEN
     z = (z ^ (z >> _S30)) * _M1
     z = (z ^ (z >> _S27)) * _M2
@@ -73,6 +84,18 @@ def stream_state(seed: int, stream_id: int) -> np.ndarray:
 
     The pair is hashed with two rounds of SplitMix64 and the hash seeds a SplitMix64
     sequence whose next four outputs are the state (never all zero in practice).
+
+    Parameters
+    ----------
+    seed : int
+        Seed of the run, in [0, 2**63 - 1].
+    stream_id : int
+        Stream number, >= 0 (the engine uses ``angle * 2**32 + chunk``).
+
+    Returns
+    -------
+    numpy.ndarray
+        The state, four ``uint64`` words.
     """
     x = splitmix64(splitmix64(np.uint64(seed)) ^ np.uint64(stream_id))
     state = np.empty(4, dtype=np.uint64)
@@ -84,14 +107,38 @@ def stream_state(seed: int, stream_id: int) -> np.ndarray:
 
 @njit(cache=True, error_model="numpy", fastmath=False)
 def stream_tuple(seed: int, stream_id: int):
-    """The state of :func:`stream_state` as a tuple of four ``uint64`` words."""
+    """The state of :func:`stream_state` as a tuple of four ``uint64`` words.
+
+    Parameters
+    ----------
+    seed, stream_id : int
+        As for :func:`stream_state`.
+
+    Returns
+    -------
+    tuple of numpy.uint64
+        ``(s0, s1, s2, s3)``, the state the kernel's draws take and return.
+    """
     state = stream_state(seed, stream_id)
     return (state[0], state[1], state[2], state[3])
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def u64(st):
-    """Next 64-bit output and the advanced state ``(x, st)`` (upper bits are the best)."""
+    """Next 64-bit output and the advanced state ``(x, st)`` (upper bits are the best).
+
+    Parameters
+    ----------
+    st : tuple of numpy.uint64
+        xoshiro256+ state (:func:`stream_tuple`).
+
+    Returns
+    -------
+    x : numpy.uint64
+        The output ``s0 + s3`` (modulo 2**64).
+    st : tuple of numpy.uint64
+        The state after one step.
+    """
     s0, s1, s2, s3 = st
     result = s0 + s3
     t = s1 << _S17
@@ -106,7 +153,20 @@ def u64(st):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def uniform(st):
-    """A double uniformly distributed in (0, 1) and the advanced state ``(u, st)``."""
+    """A double uniformly distributed in (0, 1) and the advanced state ``(u, st)``.
+
+    Parameters
+    ----------
+    st : tuple of numpy.uint64
+        xoshiro256+ state (:func:`stream_tuple`).
+
+    Returns
+    -------
+    u : float
+        ``((x >> 12) + 0.5) * 2**-52`` of one output ``x``: in the open interval (0, 1).
+    st : tuple of numpy.uint64
+        The state after one draw.
+    """
     x, st = u64(st)
     return (float(x >> _S12) + 0.5) * _TO_DOUBLE, st
 
@@ -146,7 +206,21 @@ _ZIG_R, _ZIG_K, _ZIG_W, _ZIG_F = _ziggurat_tables()
 
 @njit(cache=True, error_model="numpy", inline="always")
 def exponential(st):
-    """An exponential variate of mean 1 (ziggurat) and the advanced state ``(x, st)``."""
+    """An exponential variate of mean 1 (ziggurat) and the advanced state ``(x, st)``.
+
+    Parameters
+    ----------
+    st : tuple of numpy.uint64
+        xoshiro256+ state (:func:`stream_tuple`).
+
+    Returns
+    -------
+    x : float
+        Exponential variate of mean 1, > 0 (a free path in mean free paths,
+        dimensionless).
+    st : tuple of numpy.uint64
+        The state after the draw (one output, more when the fast test fails).
+    """
     while True:
         b, st = u64(st)
         i = int(b >> _S56)  # layer, from the top 8 bits

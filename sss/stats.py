@@ -35,7 +35,17 @@ __all__ = [
 
 
 class Chi2Result(NamedTuple):
-    """Result of :func:`chi2_gof`."""
+    """Result of :func:`chi2_gof`.
+
+    Attributes
+    ----------
+    statistic : float
+        Pearson statistic ``sum (O - E)^2 / E`` over the merged groups (dimensionless).
+    dof : int
+        Degrees of freedom, ``n_groups - 1 - ddof``.
+    pvalue : float
+        ``P(chi2_dof >= statistic)``.
+    """
 
     statistic: float
     dof: int
@@ -43,7 +53,22 @@ class Chi2Result(NamedTuple):
 
 
 class ZCheck(NamedTuple):
-    """Summary returned by :func:`assert_z_consistent` when the check passes."""
+    """Summary returned by :func:`assert_z_consistent` when the check passes.
+
+    Attributes
+    ----------
+    n_bins : int
+        Bins tested (nonzero standard error, inside the mask).
+    max_abs_z : float
+        Largest ``|z|`` over them.
+    bound : float
+        Its bound, :func:`max_abs_z_bound` of ``n_bins`` at ``alpha``.
+    chi2 : float
+        ``sum z^2`` over the tested bins.
+    chi2_low, chi2_high : float
+        Acceptance interval of ``chi2``: the ``alpha`` and ``1 - alpha`` quantiles of
+        the chi-square distribution with ``n_bins`` degrees of freedom.
+    """
 
     n_bins: int
     max_abs_z: float
