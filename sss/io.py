@@ -1248,7 +1248,10 @@ class ResultWriter:
     path : str or os.PathLike
         The results file (``.h5``). Next to it live the journal ``<path>.journal`` (the
         finished cases, until :meth:`close`), the staging file ``<path>.stage`` (the next
-        main file, from the first commit to :meth:`close`) and, briefly, ``<path>.tmp``.
+        main file, from the first commit to :meth:`close`), the lock ``<path>.lock`` (held
+        from the start to :meth:`close`: a second writer of ``path`` is refused) and,
+        briefly, ``<path>.tmp``. A damaged main file beside an intact journal of the same
+        batch is moved to ``<path>.damaged`` and its cases are taken from the journal.
     config_toml : str
         Resolved config text; stored as the file attribute ``config_toml`` and used to
         decide whether an existing file may be resumed.
@@ -1286,8 +1289,11 @@ class ResultWriter:
 
     Notes
     -----
-    One writer per file: two processes writing the same ``path`` at once corrupt the
-    journal.
+    One writer per file, enforced with an advisory ``flock`` on ``<path>.lock`` where the
+    file system supports it (released by the operating system however the process ends).
+    HDF5 files are written only while the space they need plus :data:`SPACE_MARGIN` is
+    free; otherwise the staging file is given up (with a warning) and a snapshot that
+    cannot be written raises ``OSError`` naming the journal, which keeps the cases.
 
     Examples
     --------
