@@ -437,3 +437,31 @@ def test_second_run_on_the_same_output_is_refused_while_the_first_runs(tmp_path,
         holder.close()
     assert main([str(cfg), "--out", str(out), "--quiet", "--overwrite"]) == 0
     assert load(out).done.all() and not out.with_name(out.name + ".lock").exists()
+
+
+def test_workers_reach_the_cheap_models_and_warnings_are_plain_lines(tmp_path, monkeypatch):
+    """In-process --workers is the thread count of method = auto (and the forced cheap
+    models) too; a warning of the run is printed as one 'warning: ...' line, without a
+    source line."""
+    import warnings
+
+    import sss.auto
+
+    seen = {}
+    real = sss.auto.solve
+
+    def spy(*args, **kwargs):
+        seen["threads"] = kwargs.get("threads")
+        warnings.warn("a test warning", stacklevel=2)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(sss.auto, "solve", spy)
+    monkeypatch.setattr(warnings, "formatwarning", warnings.formatwarning)  # restored after
+    cfg = _write(
+        tmp_path, SMALL.replace("[simulation]", '[simulation]\nmethod = "single-scattering"')
+    )
+    with pytest.warns(UserWarning, match="a test warning"):
+        assert main([str(cfg), "--out", str(tmp_path / "m.h5"), "--quiet", "--workers", "1"]) == 0
+    assert seen["threads"] == 1
+    shown = warnings.formatwarning(UserWarning("a test warning"), UserWarning, "x.py", 7, "code")
+    assert shown == "warning: a test warning\n"
