@@ -311,7 +311,6 @@ class DaskExecutor:
     """
 
     def __init__(self, scheduler: str, workers: int | None = None) -> None:
-        import dask
         from dask.distributed import Client, LocalCluster
 
         self._cluster = None
@@ -319,22 +318,20 @@ class DaskExecutor:
             cores = os.cpu_count() or 1
             n = workers or min(2, cores)
             share = max(1, cores // n)
-            # set before the worker interpreters start (numba reads it once, on import).
-            # distributed's pre-spawn environment is written into this process's
-            # environment, where it would then override the share of a later cluster: so
-            # it is set here for the spawn only, and the caller's value restored after.
+            # set before the worker interpreters start (numba reads it once, on import):
+            # the workers are spawned with this process's environment, which outranks
+            # distributed's pre-spawn config. It is set for the spawn only, and the
+            # caller's value restored after, so that a later cluster gets its own share.
             old = os.environ.get("NUMBA_NUM_THREADS")
             os.environ["NUMBA_NUM_THREADS"] = str(share)
             try:
-                key = "distributed.nanny.pre-spawn-environ.NUMBA_NUM_THREADS"
-                with dask.config.set({key: share}):
-                    self._cluster = LocalCluster(
-                        n_workers=n,
-                        threads_per_worker=1,
-                        processes=True,
-                        host="127.0.0.1",
-                        dashboard_address=None,
-                    )
+                self._cluster = LocalCluster(
+                    n_workers=n,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address=None,
+                )
             finally:
                 if old is None:
                     os.environ.pop("NUMBA_NUM_THREADS", None)
