@@ -429,19 +429,22 @@ def _ensure_space(directory: Path, nbytes: int) -> None:
         )
 
 
-def _discard_h5(f: h5py.File, path: Path) -> None:
+def _discard_h5(f: h5py.File, path: Path, handles: dict | None = None) -> None:
     """Close an HDF5 file being written, whatever state a failed write left it in, and
     remove it (a staging file or a snapshot image: the journal has its cases).
 
-    Its bytes are freed first (truncated to 0 through its descriptor), so that the close,
-    which writes the file's metadata, does not fail again on a full disk; a close that
-    fails all the same is left to the operating system, not to the garbage collector of
-    dangling HDF5 objects at exit.
+    Its bytes are freed first (truncated to 0 through its descriptor), so that closing it
+    and its open datasets (``handles``, emptied here: releasing a dataset writes it),
+    which writes metadata, does not fail again on a full disk; a close that fails all the
+    same is left to the operating system, not to the garbage collector of dangling HDF5
+    objects at exit.
     """
     try:
         os.ftruncate(f.id.get_vfd_handle(), 0)
     except Exception:  # noqa: BLE001 (already closed, or no descriptor)
         pass
+    if handles is not None:
+        handles.clear()
     try:
         f.close()
     except Exception:  # noqa: BLE001
@@ -1735,14 +1738,9 @@ class ResultWriter:
 
     def _drop_stage(self) -> None:
         f, self._stage = self._stage, None
-        if f is not None:  # free its bytes before its datasets close (they write)
-            try:
-                os.ftruncate(f.id.get_vfd_handle(), 0)
-            except Exception:  # noqa: BLE001
-                pass
-        self._stage_handles, self._stage_by_path = {}, {}
+        handles, self._stage_handles, self._stage_by_path = self._stage_handles, {}, {}
         if f is not None:
-            _discard_h5(f, self.stage_path)
+            _discard_h5(f, self.stage_path, handles)
 
     def _prepare_image(self, target: Path) -> bool:
         """Make way for a new image of the main file at ``target``: True when it starts
