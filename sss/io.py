@@ -400,6 +400,13 @@ def _config_diff(old: str, new: str, limit: int = 5) -> str:
     return "; ".join(parts) + more
 
 
+def _damaged_header(n_cases: int) -> str:
+    return (
+        f"its header record is damaged, but it holds {n_cases} intact finished case(s) "
+        "that cannot be checked against this config"
+    )
+
+
 def _revision_conflict(what: str, revision: int) -> str:
     return (
         f"{what} was computed by revision {revision} of the photon walk, this sss runs "
@@ -1526,10 +1533,7 @@ class ResultWriter:
                 return
             # intact records behind a damaged header: they cannot be checked against this
             # batch, and starting again would overwrite them
-            what = (
-                f"{jp}: its header record is damaged, but it holds {len(spans)} intact "
-                "finished case(s) that cannot be checked against this config"
-            )
+            what = f"{jp}: {_damaged_header(len(spans))}"
             if self._read_only:
                 raise ValueError(what)
             raise ResultFileConflict(
@@ -2452,10 +2456,7 @@ def _recovered_image(path: Path, journal: Path) -> bytes | None:
         scan = _scan_journal(journal)
         meta = scan.meta
         if meta is None and scan.records:
-            raise ValueError(
-                f"its header record is damaged, but it holds {len(scan.records)} intact "
-                "finished case(s) that cannot be checked"
-            )
+            raise ValueError(_damaged_header(len(scan.records)))
         if meta is None or "config_toml" not in meta:
             return None
         config, n_cases, unit = meta["config_toml"], meta["n_cases"], meta["length_unit"]
