@@ -880,7 +880,6 @@ _PEAK_RATIO = 3.0
 
 def _peak_breakpoints(
     reflect: bool,
-    cos_i: float,
     sin_i: float,
     g: NDArray[np.float64],
     n: NDArray[np.float64],
@@ -1189,7 +1188,7 @@ def _tables(
             bps = tuple(_critical_angles(n[c, 1:-1], n_view))
             for t in range(ti.size):
                 peak_t, peak_p = _peak_breakpoints(
-                    side == 1, cos_i[t], sin_i[t], g[c], n[c], t_edges, p_edges
+                    side == 1, sin_i[t], g[c], n[c], t_edges, p_edges
                 )
                 groups.setdefault((bps + peak_t, peak_p), []).append((c, t, side))
     for (bps, phi_bps), tasks_list in groups.items():

@@ -1105,10 +1105,10 @@ def test_peak_pieces_only_where_a_layer_is_that_anisotropic():
     plain one (the same nodes and numbers as before the peak pieces existed)."""
     to, ph = np.linspace(0.0, 90.0, 19), np.linspace(0.0, 180.0, 13)
     n = np.array([1.0, 1.4, 1.0])
-    cos_i, sin_i = math.cos(math.radians(30.0)), math.sin(math.radians(30.0))
+    sin_i = math.sin(math.radians(30.0))
 
     def pieces(g, reflect):
-        return an._peak_breakpoints(reflect, cos_i, sin_i, np.array([g]), n, to, ph)
+        return an._peak_breakpoints(reflect, sin_i, np.array([g]), n, to, ph)
 
     assert pieces(an.PEAK_G - 1e-9, False) == ((), ())
     assert pieces(0.999, True) == ((), ())  # a forward peak is not seen in reflection
@@ -1116,5 +1116,5 @@ def test_peak_pieces_only_where_a_layer_is_that_anisotropic():
     t_bps, p_bps = pieces(0.999, False)
     assert np.any(np.isclose(t_bps, 30.0, rtol=0, atol=1e-12)) and 180.0 in p_bps
     assert len(t_bps) > 3 and len(p_bps) > 3
-    t_bps, p_bps = an._peak_breakpoints(False, 1.0, 0.0, np.array([0.999]), n, to, ph)
+    t_bps, p_bps = an._peak_breakpoints(False, 0.0, np.array([0.999]), n, to, ph)
     assert t_bps[0] == 0.0 and p_bps == ()  # normal incidence: a peak at the pole
