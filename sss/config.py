@@ -1315,7 +1315,7 @@ def load_config(path: str | Path, overrides: Iterable[str] = ()) -> RunPlan:
     """
     path = Path(path)
     try:
-        text = path.read_bytes().decode("utf-8-sig")  # a byte-order mark is dropped
+        text = path.read_bytes().decode("utf-8")  # parse_config drops a byte-order mark
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError([f"{path}: file: cannot read ({exc})"]) from None
     return parse_config(text, source=path, overrides=overrides)
