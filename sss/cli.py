@@ -591,8 +591,9 @@ def _memory_available() -> int | None:
 
 def _run_problem(args, plan, out: Path) -> str | None:
     """What makes a valid config unrunnable here (a usage error), or None: more threads
-    than numba has, or an output directory that cannot be created or written in. The
-    message names the option or config key, as the config's own messages do."""
+    than numba has, tables whose least memory need exceeds this machine's memory, or an
+    output directory that cannot be created or written in. The message names the option
+    or config key, as the config's own messages do."""
     given = {item.split("=", 1)[0].strip() for item in _overrides(args)}
 
     def problem(key: str, what: str, allowed: str) -> str:
