@@ -81,6 +81,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import h5py
 import numpy as np
 
+from . import diskspace
 from .fresnel import critical_angle, reflectance
 from .kernel import KERNEL_REVISION
 from .result import NEE_ORDER_FIELDS, NEE_TABLE_FIELDS, TABLE_FIELDS, TOTAL_FIELDS, Result
@@ -416,24 +417,10 @@ def _revision_conflict(what: str, revision: int) -> str:
     )
 
 
-#: Free space to keep on the results file's file system beyond what a staging write or a
-#: snapshot needs: HDF5 must never meet a full disk in the middle of a write (it cannot
-#: close such a file cleanly); the journal, plain appends, can.
-SPACE_MARGIN = 16 << 20
-
-
-def _ensure_space(directory: Path, nbytes: int) -> None:
-    """Raise ``OSError(ENOSPC)`` unless ``nbytes`` plus :data:`SPACE_MARGIN` are free."""
-    try:
-        free = shutil.disk_usage(directory).free
-    except OSError:
-        return
-    if free < nbytes + SPACE_MARGIN:
-        raise OSError(
-            errno.ENOSPC,
-            f"{free} bytes free in {directory}, {nbytes} needed plus a margin of "
-            f"{SPACE_MARGIN} bytes",
-        )
+#: Free space kept (and reserved) beyond what the data of an HDF5 write need
+#: (:mod:`sss.diskspace`): HDF5 must never meet a full disk in the middle of a write (it
+#: cannot close such a file cleanly); the journal, plain appends, can.
+SPACE_MARGIN = diskspace.SPACE_MARGIN
 
 
 def _discard_h5(f: h5py.File, path: Path, handles: dict | None = None) -> None:
@@ -460,6 +447,20 @@ def _discard_h5(f: h5py.File, path: Path, handles: dict | None = None) -> None:
         path.unlink()
     except OSError:
         pass
+
+
+def _disk_fd(f: h5py.File) -> int | None:
+    """The descriptor of an HDF5 file on disk (None for one in memory)."""
+    return f.id.get_vfd_handle() if f.driver == "sec2" else None
+
+
+def _span_bytes(ds: h5py.Dataset, first: int, n: int) -> int:
+    """Most bytes that writing rows ``first .. first + n - 1`` of ``ds`` (chunked along
+    case) can add to its file: the uncompressed size of every chunk they fall in."""
+    chunks = ds.chunks or ds.shape
+    per = chunks[0]
+    count = (first + n - 1) // per - first // per + 1
+    return count * int(np.prod(chunks, dtype=np.int64)) * ds.dtype.itemsize
 
 
 def _fsync_file(path: Path) -> None:
@@ -1302,8 +1303,11 @@ class ResultWriter:
     One writer per file, enforced with an advisory ``flock`` on ``<path>.lock`` where the
     file system supports it (released by the operating system however the process ends).
     HDF5 files are written only while the space they need plus :data:`SPACE_MARGIN` is
-    free; otherwise the staging file is given up (with a warning) and a snapshot that
-    cannot be written raises ``OSError`` naming the journal, which keeps the cases.
+    free, and into disk blocks reserved for them first (:func:`sss.diskspace.reserve`,
+    where the file system can: a quota, or another process filling the disk, then fails
+    the reservation, not HDF5); otherwise the staging file is given up (with a warning)
+    and a snapshot that cannot be written raises ``OSError`` naming the journal, which
+    keeps the cases.
 
     Examples
     --------
@@ -1706,7 +1710,9 @@ class ResultWriter:
         if self._stage_failed:
             return
         try:
-            _ensure_space(self.path.parent, sum(b.row_bytes * len(b.cases) for b in batches))
+            diskspace.ensure_free(
+                self.path.parent, sum(b.row_bytes * len(b.cases) for b in batches)
+            )
             if self._stage is None:
                 self._stage_open()
             else:
@@ -1737,6 +1743,7 @@ class ResultWriter:
         new = self._prepare_image(self.stage_path)
         f = h5py.File(self.stage_path, "w" if new else "r+")
         self._stage = f
+        diskspace.reserve(f.id.get_vfd_handle(), 0, self.stage_path)  # the layout
         self._stage_handles, self._stage_by_path = self._handles(f, new)
         self._fill_pending(f, self._stage_handles, self._stage_by_path)
 
@@ -1933,7 +1940,7 @@ class ResultWriter:
         Returns its swept-parameter variables (config path -> name)."""
         if self._stage is not None:
             try:
-                _ensure_space(self.path.parent, os.path.getsize(self.stage_path))
+                diskspace.ensure_free(self.path.parent, os.path.getsize(self.stage_path))
                 self._finish(self._stage, self._stage_handles, self._stage_by_path)
                 self._stage.flush()
                 if self.tmp_path.exists():
@@ -1943,12 +1950,14 @@ class ResultWriter:
             except Exception as exc:  # noqa: BLE001 (an optimization; the journal has the data)
                 self._stage_broke(exc)
         main = os.path.getsize(self.path) if self._main_ours and self.path.exists() else 0
-        _ensure_space(self.path.parent, main + self._jend)
+        diskspace.ensure_free(self.path.parent, main + self._jend)
         new = self._prepare_image(self.tmp_path)
         f = h5py.File(self.tmp_path, "w" if new else "r+")
         try:
+            diskspace.reserve(f.id.get_vfd_handle(), 0, self.tmp_path)  # the layout
             by_path = self._fill(f, new)
             f.close()
+            diskspace.release(self.tmp_path)
         except BaseException:
             _discard_h5(f, self.tmp_path)
             raise
@@ -1983,6 +1992,7 @@ class ResultWriter:
                 by_path = dict(self._stage_by_path)
                 f.close()
                 self._stage = None
+                diskspace.release(self.stage_path)
                 _fsync_file(self.stage_path)
                 os.replace(self.stage_path, self.path)
                 done = True
@@ -2119,13 +2129,18 @@ class ResultWriter:
         def joined(get) -> list:
             return [x for b, r0, r1 in segments for x in get(b)[r0:r1]]
 
-        for name in batch0.cols:
+        targets = [self._variable(f, name, handles) for name in batch0.cols]
+        fd = _disk_fd(f)
+        if fd is not None:  # first the blocks of every chunk the rows fall in
+            need = sum(_span_bytes(ds, first, n) for ds in (*targets, handles["case_done"]))
+            diskspace.reserve(fd, need, f.filename)
+        for name, ds in zip(batch0.cols, targets, strict=True):
             if len(segments) == 1:
                 _, r0, r1 = segments[0]
                 rows = batch0.cols[name][r0:r1]
             else:
                 rows = np.concatenate([b.cols[name][r0:r1] for b, r0, r1 in segments])
-            _write_rows(self._variable(f, name, handles), first, rows)
+            _write_rows(ds, first, rows)
         for name in batch0.strs:
             ds = self._variable(f, name, handles)
             ds[sl] = np.array(joined(lambda b, name=name: b.strs[name]), dtype=object)
@@ -2441,6 +2456,9 @@ def load(
             image = None
         if image is not None:
             return Results(path, _image=image, variables=variables)
+    if not path.is_file():
+        held = " (its journal holds no finished case)" if journal and jp.is_file() else ""
+        raise FileNotFoundError(errno.ENOENT, f"no sss results file {path}{held}")
     return Results(path, variables=variables)
 
 

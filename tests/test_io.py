@@ -830,15 +830,21 @@ def test15_commit_many_one_record_per_layout_and_resume(tmp_path):
         assert not Path(f"{path}{left}").exists(), left
 
 
-def test16_staging_failure_falls_back_to_the_journal(tmp_path, monkeypatch):
-    n = 6
-    ref = tmp_path / "ref.h5"
-    write_all(ref, n)
-    path = tmp_path / "r.h5"
-    w = ResultWriter(path, CONFIG, n, commit_interval_s=3600.0)
+def staged_writer(tmp_path: Path, n: int) -> tuple[Path, ResultWriter]:
+    """A reference file of ``n`` cases (``ref.h5``), and a writer of ``r.h5`` with cases 0
+    and 1 committed and its staging file open (no snapshot due before ``close``)."""
+    write_all(tmp_path / "ref.h5", n)
+    w = ResultWriter(tmp_path / "r.h5", CONFIG, n, commit_interval_s=3600.0)
     commit_case(w, 0)
     commit_case(w, 1)
     assert w.stage_path.exists()
+    return tmp_path / "ref.h5", w
+
+
+def test16_staging_failure_falls_back_to_the_journal(tmp_path, monkeypatch):
+    n = 6
+    ref, w = staged_writer(tmp_path, n)
+    path = w.path
     real = ResultWriter._write_items
 
     def failing(self, f, items, handles, by_path):
@@ -1067,3 +1073,15 @@ def test_a_full_disk_keeps_the_cases_in_the_journal_and_fails_cleanly(tmp_path, 
     ref = tmp_path / "ref.h5"
     write_all(ref, 4)
     assert_same_variables(path, ref)
+
+
+def test_load_of_a_missing_file_names_it_and_says_whether_a_journal_held_nothing(tmp_path):
+    path = tmp_path / "r.h5"
+    with pytest.raises(FileNotFoundError, match=r"no sss results file .*r\.h5$"):
+        load(path)
+    w = ResultWriter(path, CONFIG, 2)
+    w._open_journal()  # a run that ended before its first case was stored
+    w._close_journal()
+    assert path.with_name("r.h5.journal").is_file() and not path.exists()
+    with pytest.raises(FileNotFoundError, match=r"r\.h5 \(its journal holds no finished case\)"):
+        load(path)

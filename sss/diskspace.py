@@ -1,0 +1,134 @@
+"""Disk space for HDF5 writes: checked before, and reserved, so that HDF5 never meets a
+full disk or an exhausted quota in the middle of a write.
+
+HDF5 cannot recover from a write that fails half-way (``ENOSPC``, ``EDQUOT``): the file
+can no longer be closed, and its open objects may crash the interpreter later. So before
+a batch of HDF5 writes, :func:`reserve` allocates the disk blocks they can need past the
+end of the file (Linux ``fallocate`` with ``FALLOC_FL_KEEP_SIZE``: the file's size does
+not change, nothing is written). The writes then land in blocks that are already the
+file's, and a full disk or a quota is an ``OSError`` of the reservation, raised before
+HDF5 writes anything. This also covers what a free-space check cannot see: a quota, and
+another process filling the disk between the check and the write. :func:`release` frees
+what a finished file did not use.
+
+Where the platform or the file system has no such call (``EOPNOTSUPP``), :func:`reserve`
+does nothing, and the free-space check of :func:`ensure_free` is the only guard.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import errno
+import functools
+import os
+import shutil
+import sys
+from pathlib import Path
+
+__all__ = ["SPACE_MARGIN", "ensure_free", "reserve", "release"]
+
+#: Bytes kept free (and reserved) beyond what a write needs by the data it stores: HDF5
+#: metadata, attributes and chunk-index nodes.
+SPACE_MARGIN = 16 << 20
+
+_FALLOC_FL_KEEP_SIZE = 1
+#: errno values of a file system or kernel without the call (not a lack of space).
+_UNSUPPORTED = frozenset(
+    {errno.EOPNOTSUPP, errno.ENOTSUP, errno.ENOSYS, errno.EINVAL, errno.ENODEV}
+)
+
+
+def ensure_free(directory: str | os.PathLike, nbytes: int) -> None:
+    """Raise ``OSError(ENOSPC)`` unless ``nbytes`` plus :data:`SPACE_MARGIN` are free.
+
+    Parameters
+    ----------
+    directory : path-like
+        A directory on the file system to check.
+    nbytes : int
+        Bytes the coming writes need, B.
+
+    Raises
+    ------
+    OSError
+        ``ENOSPC``, with the free and the needed bytes, when there is too little room
+        (nothing is raised when the free space cannot be read).
+    """
+    try:
+        free = shutil.disk_usage(directory).free
+    except OSError:
+        return
+    if free < nbytes + SPACE_MARGIN:
+        raise OSError(
+            errno.ENOSPC,
+            f"{free} bytes free in {Path(directory)}, {nbytes} needed plus a margin of "
+            f"{SPACE_MARGIN} bytes",
+        )
+
+
+@functools.lru_cache(maxsize=1)
+def _fallocate():
+    """libc's 64-bit ``fallocate``, or None (not Linux, or no such symbol)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return None
+    fn = getattr(libc, "fallocate64", None)
+    if fn is None and ctypes.sizeof(ctypes.c_void_p) >= 8:
+        fn = getattr(libc, "fallocate", None)  # a 64-bit off_t there
+    if fn is None:
+        return None
+    fn.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int64, ctypes.c_int64]
+    fn.restype = ctypes.c_int
+    return fn
+
+
+def reserve(fd: int, nbytes: int, what: str | os.PathLike) -> bool:
+    """Allocate the blocks of ``nbytes`` plus :data:`SPACE_MARGIN` bytes past the end of
+    the open file ``fd``, without changing its size.
+
+    Parameters
+    ----------
+    fd : int
+        Descriptor of the file, open for writing.
+    nbytes : int
+        Bytes the coming writes add to the file at most, B.
+    what : str or path-like
+        The file, for the message.
+
+    Returns
+    -------
+    bool
+        True when the blocks are reserved; False where the file system or the platform
+        cannot reserve (then nothing was done).
+
+    Raises
+    ------
+    OSError
+        ``ENOSPC`` or ``EDQUOT`` (or another error of the call), naming ``what`` and the
+        bytes asked for, when the blocks cannot be had.
+    """
+    fn = _fallocate()
+    if fn is None:
+        return False
+    size = os.fstat(fd).st_size
+    length = max(0, int(nbytes)) + SPACE_MARGIN
+    if fn(fd, _FALLOC_FL_KEEP_SIZE, size, length) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in _UNSUPPORTED:
+        return False
+    raise OSError(
+        err, f"cannot reserve {length} bytes of disk past the end of {what}: {os.strerror(err)}"
+    )
+
+
+def release(path: str | os.PathLike) -> None:
+    """Free the blocks reserved past the end of the closed file ``path`` (truncating a file
+    to its own size frees them; the data are untouched)."""
+    try:
+        os.truncate(path, os.path.getsize(path))
+    except OSError:
+        pass
