@@ -381,8 +381,9 @@ def _fraction(x: float) -> str:
 def summary_table(result: Result) -> str:
     """Fixed-width table of the totals, one row per incident angle.
 
-    Columns: ``theta_i`` [deg], ``R_specular``, ``R_direct``, ``R_diffuse +- stderr``,
-    ``T_direct``, ``T_diffuse +- stderr``, ``absorbed`` (sum over layers), all fractions
+    Columns: ``theta_i`` [deg], ``R_specular`` (deterministic), ``R_direct +- stderr``,
+    ``R_diffuse +- stderr``, ``T_direct +- stderr``, ``T_diffuse +- stderr``, ``absorbed``
+    (sum over layers), all fractions
     of the incident power with :data:`SUMMARY_DECIMALS` decimals, and the ledger
     ``closure`` (1 minus everything accounted for; zero up to rounding).
 
@@ -406,21 +407,20 @@ def summary_table(result: Result) -> str:
     digits = SUMMARY_DECIMALS + 2  # "0.12345"
     w = max(digits, len("R_specular"))  # width of one fraction column
     pm = max(2 * digits + 4, len("R_diffuse +- stderr"))  # "value +- stderr"
+    stochastic = ("R_direct", "R_diffuse", "T_direct", "T_diffuse")
     header = (
-        f"{'theta_i':>7}  {'R_specular':>{w}}  {'R_direct':>{w}}  "
-        f"{'R_diffuse +- stderr':>{pm}}  {'T_direct':>{w}}  {'T_diffuse +- stderr':>{pm}}  "
-        f"{'absorbed':>{w}}  {'closure':>9}"
+        f"{'theta_i':>7}  {'R_specular':>{w}}  "
+        + "".join(f"{name + ' +- stderr':>{pm}}  " for name in stochastic)
+        + f"{'absorbed':>{w}}  {'closure':>9}"
     )
     lines = [header, "-" * len(header)]
     absorbed = np.asarray(result.absorbed, dtype=np.float64).sum(axis=1)
     closure = np.asarray(result.ledger["closure"], dtype=np.float64)
     for t, theta in enumerate(np.asarray(result.theta_i, dtype=np.float64)):
-        r_diff = f"{_fraction(result.R_diffuse[t])} +- {_fraction(result.R_diffuse_stderr[t])}"
-        t_diff = f"{_fraction(result.T_diffuse[t])} +- {_fraction(result.T_diffuse_stderr[t])}"
+        pairs = [(getattr(result, f)[t], getattr(result, f + "_stderr")[t]) for f in stochastic]
+        values = "".join(f"{_fraction(v) + ' +- ' + _fraction(e):>{pm}}  " for v, e in pairs)
         lines.append(
-            f"{theta:>7g}  {_fraction(result.R_specular[t]):>{w}}  "
-            f"{_fraction(result.R_direct[t]):>{w}}  {r_diff:>{pm}}  "
-            f"{_fraction(result.T_direct[t]):>{w}}  {t_diff:>{pm}}  "
+            f"{theta:>7g}  {_fraction(result.R_specular[t]):>{w}}  {values}"
             f"{_fraction(absorbed[t]):>{w}}  {closure[t]:>9.1e}"
         )
     return "\n".join(lines)

@@ -131,7 +131,8 @@ def test_summary_table_lists_every_angle_and_total(slab):
     for t, theta in enumerate(THETA_I):
         row = lines[2 + t].split()
         assert float(row[0]) == theta
-        assert f"{slab.R_diffuse[t]:.5f} +- {slab.R_diffuse_stderr[t]:.5f}" in lines[2 + t]
-        assert f"{slab.T_diffuse[t]:.5f}" in lines[2 + t]
+        for name in ("R_direct", "R_diffuse", "T_direct", "T_diffuse"):
+            value, stderr = getattr(slab, name)[t], getattr(slab, name + "_stderr")[t]
+            assert f"{value:.5f} +- {stderr:.5f}" in lines[2 + t]
         assert f"{slab.absorbed[t].sum():.5f}" in lines[2 + t]
         assert abs(float(row[-1])) < 1e-10  # ledger closure
