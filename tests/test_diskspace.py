@@ -9,7 +9,7 @@ import os
 
 import pytest
 
-from sss import diskspace
+from sss import Layer, Stack, diskspace, simulate
 from sss.io import ResultWriter, load
 from tests.test_io import CONFIG, assert_same_variables, commit_case, staged_writer, write_all
 
@@ -74,36 +74,49 @@ def test_a_file_system_without_reservations_is_left_to_the_free_space_check(tmp_
     assert_same_variables(path, ref)
 
 
-def test_every_hdf5_data_write_comes_after_a_reservation_that_covers_it(tmp_path, monkeypatch):
-    """The reservation before each run of rows covers every chunk the rows fall in: the
-    file never grows past the blocks reserved for it (measured on the real file)."""
+def test_every_hdf5_data_write_stays_within_the_blocks_reserved_for_it(tmp_path, monkeypatch):
+    """Each run of rows written into an HDF5 file grows it by no more than was reserved for
+    it just before (measured on the real file, beyond a metadata allowance far below the
+    chunks a write allocates): the reservation counts every chunk the rows fall in, not
+    just their bytes. Cases of full-size tables (18 x 18 bins, 10 orders), committed in
+    waves that start and end inside chunks."""
     if diskspace._fallocate() is None:
         pytest.skip("no fallocate on this platform")
+    # beyond the table rows: HDF5 metadata (chunk-index nodes, heaps, attributes) and the
+    # short strings, left to the margin (SPACE_MARGIN, 16 MiB) in use; a first write here
+    # takes about 150 KiB of them
+    allowance = 256 << 10
     real = diskspace.reserve
-    seen = []
+    asked = []
 
     def spy(fd, nbytes, what):
-        ok = real(fd, nbytes, what)
-        seen.append((os.fstat(fd).st_size + nbytes + diskspace.SPACE_MARGIN, ok, str(what)))
-        return ok
+        asked.append((os.fstat(fd).st_size, nbytes, real(fd, nbytes, what)))
+        return asked[-1][2]
 
     monkeypatch.setattr(diskspace, "reserve", spy)
     real_put = ResultWriter._put_run
     grown = []
 
     def put(self, f, first, segments, handles, by_path):
-        reserved_up_to = seen[-1][0]
+        f.flush()  # what came before (the layout) on disk first
         real_put(self, f, first, segments, handles, by_path)
         f.flush()
-        grown.append((os.path.getsize(f.filename), reserved_up_to))
+        size, need, _ = asked[-1]  # the reservation this run made first
+        grown.append((os.path.getsize(f.filename) - size, need))
 
     monkeypatch.setattr(ResultWriter, "_put_run", put)
+    res = simulate(Stack([Layer(optical_depth=1.0, albedo=0.9)]), [0.0], 200, seed=1)
+    n = 40
     path = tmp_path / "r.h5"
-    write_all(path, 6, commit_interval_s=0.0)
-    if not all(ok for _, ok, _ in seen):
+    with ResultWriter(path, CONFIG, n, commit_interval_s=0.0) as w:
+        for k0 in range(0, n, 7):
+            cases = list(range(k0, min(n, k0 + 7)))
+            w.commit_many(cases, [res] * len(cases))
+    if not all(ok for _, _, ok in asked):
         pytest.skip("this file system cannot reserve blocks")
-    assert grown and all(size <= limit for size, limit in grown)
-    assert {w.rsplit(".", 1)[-1] for _, _, w in seen} >= {"stage"}
+    assert len(grown) >= 6
+    assert max(g for g, _ in grown) > 8 * allowance  # writes that allocate whole chunks
+    assert all(g <= need + allowance for g, need in grown), grown
     assert os.stat(path).st_blocks * 512 < os.path.getsize(path) + (1 << 20)  # released
 
 
