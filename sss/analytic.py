@@ -1287,9 +1287,16 @@ def chandrasekhar_h(
         raise ValueError("mu must lie in the allowed range [0, 1]")
     if int(n_nodes) != n_nodes or n_nodes < 2:
         raise ValueError(f"n_nodes = {n_nodes!r} outside allowed range: integer >= 2")
-    nodes, weights, h = _h_nodes(a, int(n_nodes))
+    s, q = _h_terms(m, a, int(n_nodes))
+    return _shaped(1.0 / (s + q))
+
+
+def _h_terms(m: NDArray[np.float64], a: float, n_nodes: int = 200) -> tuple[float, np.ndarray]:
+    """The two terms of ``1 / H(m) = s + q``: ``s = sqrt(1 - a)`` and the Nystrom
+    evaluation ``q = (a/2) sum_j w_j mu_j H_j / (m + mu_j)`` (see :func:`chandrasekhar_h`)."""
+    nodes, weights, h = _h_nodes(a, n_nodes)
     integral = np.sum((weights * nodes * h) / (m[..., None] + nodes), axis=-1)
-    return _shaped(1.0 / (np.sqrt(1.0 - a) + 0.5 * a * integral))
+    return float(np.sqrt(1.0 - a)), 0.5 * a * integral
 
 
 def chandrasekhar_brdf(
@@ -1339,7 +1346,10 @@ def chandrasekhar_reflectance(theta_i: ArrayLike, albedo: float) -> NDArray[np.f
         = H(m_i) \\frac{a}{2} \\int_0^1 \\frac{\\mu H(\\mu)}{m_i + \\mu} d\\mu
         = H(m_i) \\Big(\\frac{1}{H(m_i)} - \\sqrt{1 - a}\\Big) = 1 - H(m_i)\\sqrt{1 - a},
 
-    by the defining equation of ``H``.
+    by the defining equation of ``H``. It is evaluated as the middle form,
+    ``q / (sqrt(1 - a) + q)`` with ``q = 1/H - sqrt(1 - a)`` the integral term: the same
+    number without the cancellation of ``1 - H sqrt(1 - a)`` at small albedo (where
+    ``R ~ (a/2) (1 - m ln(1 + 1/m))`` would keep only ``1e-16 / R`` relative accuracy).
 
     Parameters
     ----------
@@ -1355,7 +1365,8 @@ def chandrasekhar_reflectance(theta_i: ArrayLike, albedo: float) -> NDArray[np.f
     """
     a = _check_albedo(albedo)
     m = np.clip(np.cos(np.radians(_check_theta("theta_i", theta_i))), 0.0, 1.0)
-    return _shaped(1.0 - np.asarray(chandrasekhar_h(m, a)) * np.sqrt(1.0 - a))
+    s, q = _h_terms(m, a)
+    return _shaped(q / (s + q))
 
 
 def chandrasekhar_brdf_table(

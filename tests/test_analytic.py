@@ -914,6 +914,21 @@ def test_chandrasekhar_brdf_integrates_to_reflectance(a):
     np.testing.assert_allclose(phis[..., 0], phis[..., 1], rtol=1e-13)
 
 
+@pytest.mark.parametrize("a", [1e-12, 1e-9])
+def test_chandrasekhar_reflectance_keeps_its_relative_accuracy_at_small_albedo(a):
+    """H = 1 + O(a), so R = (a/2) int_0^1 mu / (m + mu) dmu + O(a^2)
+    = (a/2) (1 - m ln(1 + 1/m)) to a relative O(a); at m = 0, R = 1 - H(0) sqrt(1 - a)
+    = a / (1 + sqrt(1 - a)) exactly. The form 1 - H sqrt(1 - a) kept only 1e-16 / R of
+    it (1e-4 at a = 1e-12)."""
+    theta = np.array([0.0, 30.0, 60.0, 85.0])
+    m = np.cos(np.radians(theta))
+    first_order = 0.5 * a * (1.0 - m * np.log1p(1.0 / m))
+    np.testing.assert_allclose(an.chandrasekhar_reflectance(theta, a), first_order, rtol=1e-8)
+    assert an.chandrasekhar_reflectance(90.0, a) == pytest.approx(
+        a / (1.0 + math.sqrt(1.0 - a)), rel=1e-13
+    )
+
+
 def test_lommel_seeliger_is_small_albedo_limit():
     ti, to = ANGLES[:, 0], ANGLES[:, 1]
     a = 1e-7
