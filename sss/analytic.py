@@ -878,6 +878,39 @@ PEAK_G = 0.95
 _PEAK_RATIO = 3.0
 
 
+#: Ratio of the graded pieces' widths in ``cos theta_o`` toward the horizon at grazing
+#: incidence (:func:`_grazing_breakpoints`).
+_GRAZING_RATIO = 3.0
+
+
+def _grazing_breakpoints(
+    reflect: bool, cos_i: float, n: NDArray[np.float64], t_edges: NDArray[np.float64]
+) -> tuple[float, ...]:
+    """Breakpoints (degrees) in ``theta_o`` that resolve the horizon of a BRDF at grazing
+    incidence on a layer index-matched to the medium above.
+
+    Inside such a layer the light runs at the outside cosine ``m_i``, and its single
+    scattering leaves through the top with the factor ``1 / (m_i + m_o)`` (PHYSICS.md
+    section 5); weighted by the bin measure ``m_o dm_o`` it turns from ``m_o / m_i`` to 1
+    over ``m_o`` of a few ``m_i``. At ``theta_i = 89.99`` deg (``m_i = 1.7e-4``) that is
+    far below the first Gauss node of a 5-degree bin at the horizon: 16 points left
+    errors of 5e-4 there (1e-5 at 89.9 deg, 1e-12 at 89 deg). Pieces at
+    ``m_o = m_i 3^k`` (``k >= -1``) out to the largest bin width are placed when ``m_i``
+    is below a tenth of that width (in radians); none for the BTDF, for a layer of
+    another index than the medium above (its internal cosines stay away from 0), or at
+    ``m_i = 0`` (no light enters).
+    """
+    span = float(np.radians(np.max(np.diff(t_edges))))
+    if not reflect or not 0.0 < cos_i < 0.1 * span or not np.any(n[1:-1] == n[0]):
+        return ()
+    out = []
+    m = cos_i / _GRAZING_RATIO
+    while m < np.sin(span):
+        out.append(float(np.degrees(np.arccos(m))))
+        m *= _GRAZING_RATIO
+    return tuple(out)
+
+
 def _peak_breakpoints(
     reflect: bool,
     sin_i: float,
@@ -1040,7 +1073,9 @@ def single_scatter_brdf_table(
     of the layers with ``n_k < n_above``, where a layer's contribution switches off, and,
     for layers with ``|g| >= PEAK_G``, into pieces graded toward the phase function's peak
     where the table sees it (backscattering; forward scattering at grazing incidence; in
-    ``theta_o`` and ``phi``, :func:`_peak_breakpoints`). The result is
+    ``theta_o`` and ``phi``, :func:`_peak_breakpoints`), and, at grazing incidence on a
+    layer index-matched to the medium above, into pieces graded toward the horizon
+    (:func:`_grazing_breakpoints`). The result is
     :func:`bin_average` of :func:`single_scatter_brdf` with these breakpoints (same nodes
     and weights), evaluated by a numba kernel that computes the
     light's internal directions once, the viewer's once per ``theta_o`` node and only the
@@ -1190,7 +1225,8 @@ def _tables(
                 peak_t, peak_p = _peak_breakpoints(
                     side == 1, sin_i[t], g[c], n[c], t_edges, p_edges
                 )
-                groups.setdefault((bps + peak_t, peak_p), []).append((c, t, side))
+                horizon = _grazing_breakpoints(side == 1, cos_i[t], n[c], t_edges)
+                groups.setdefault((bps + peak_t + horizon, peak_p), []).append((c, t, side))
     for (bps, phi_bps), tasks_list in groups.items():
         rule = _rule_of(t_edges, p_edges, n_quad, bps, phi_bps)
         tasks = np.array(tasks_list)

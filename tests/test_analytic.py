@@ -1133,3 +1133,40 @@ def test_peak_pieces_only_where_a_layer_is_that_anisotropic():
     assert len(t_bps) > 3 and len(p_bps) > 3
     t_bps, p_bps = an._peak_breakpoints(False, 0.0, np.array([0.999]), n, to, ph)
     assert t_bps[0] == 0.0 and p_bps == ()  # normal incidence: a peak at the pole
+
+
+@pytest.mark.parametrize("g", [0.0, 0.5, 0.9])
+@pytest.mark.parametrize("theta_i", [89.9, 89.99])
+def test_tables_resolve_the_horizon_at_grazing_incidence_on_an_index_matched_layer(
+    monkeypatch, g, theta_i
+):
+    """Light at grazing incidence on a layer of the index above scatters out through the
+    top with the factor 1 / (m_i + m_o): weighted by m_o it rises from 0 to 1 within a
+    few m_i of the horizon (m_i = 1.7e-4 at 89.99 deg). The default tables (pieces graded
+    toward the horizon) equal an independent quadrature of the point BRDF over the bins
+    at the horizon (adaptive in m_o = cos theta_o, with the kink as break points; 64
+    Gauss points in phi, where the integrand is smooth) to 1e-10; the plain 16-point rule
+    was off by 1e-5 (89.9 deg) and 5e-4 (89.99 deg)."""
+    stack = Stack([Layer(optical_depth=1.0, albedo=0.9, g=g, n=1.0)])
+    to, ph = np.linspace(0.0, 90.0, 19), np.linspace(0.0, 180.0, 19)
+    table = an.single_scatter_brdf_table(stack, [theta_i], to, ph)[0]
+    m_i = math.cos(math.radians(theta_i))
+    m_lo = math.cos(math.radians(to[-2]))
+    x, w = np.polynomial.legendre.leggauss(64)
+    kinks = [m_i * 3.0**k for k in range(-1, 8) if m_i * 3.0**k < m_lo]
+    for b in (0, 9, 17):
+        p0, p1 = ph[b], ph[b + 1]
+        phis = p0 + (p1 - p0) * 0.5 * (x + 1.0)
+
+        def over_phi(m, phis=phis):
+            theta_o = math.degrees(math.acos(m))
+            f = an.single_scatter_brdf(stack, theta_i, theta_o, phis)
+            return m * float(np.dot(w, f)) * 0.5
+
+        integral, _ = quad(over_phi, 0.0, m_lo, points=kinks, epsabs=0.0, epsrel=1e-13,
+                           limit=200)  # fmt: skip
+        exact = integral / (0.5 * m_lo**2)
+        assert table[-1, b] == pytest.approx(exact, rel=1e-10)
+    monkeypatch.setattr(an, "_grazing_breakpoints", lambda *args: ())
+    plain = an.single_scatter_brdf_table(stack, [theta_i], to, ph)[0]
+    assert np.max(np.abs(plain[-1] / table[-1] - 1.0)) > 5e-6
