@@ -45,6 +45,10 @@ arrays are then bit-identical to an uninterrupted run. Config keys: configs/READ
 """
 
 
+#: Default of ``--scheduler-timeout``, s (:data:`sss.executor.SCHEDULER_TIMEOUT_S`, which
+#: imports numba; a test checks that they agree).
+SCHEDULER_TIMEOUT_S = 10.0
+
 #: Largest seed: ``simulation.seed``'s upper limit in :mod:`sss.config` (a test checks),
 #: so that case ``k`` of a sweep, seeded ``seed + k``, stays below 2**63.
 SEED_MAX = 2**62
@@ -67,6 +71,18 @@ def _positive_int(name: str):
         return value
 
     return parse
+
+
+def _timeout(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(
+            f"--scheduler-timeout must be a number of seconds > 0, got {text!r}"
+        )
+    return value
 
 
 def _seed(text: str) -> int:
@@ -143,6 +159,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--scheduler", type=_scheduler, default=None, metavar="local|ADDRESS",
         help="run on Dask: 'local' starts a LocalCluster on this machine, tcp://HOST:PORT "
         "uses a running cluster (e.g. one started by dask-jobqueue on SLURM)",
+    )  # fmt: skip
+    p.add_argument(
+        "--scheduler-timeout", type=_timeout, default=None,
+        metavar="SECONDS",
+        help="with a tcp:// scheduler: seconds to wait for it to answer, then for a first "
+        f"worker to join (default {SCHEDULER_TIMEOUT_S:g} each; then exit 2)",
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
     p.add_argument(
@@ -376,6 +398,11 @@ def compute_cases(case_plans: Sequence, stacks: Mapping, executor, progress=None
         yield finished, results, brdf1, btdf1
 
 
+def _scheduler_timeout(args) -> float:
+    """``--scheduler-timeout``, s, or its default."""
+    return SCHEDULER_TIMEOUT_S if args.scheduler_timeout is None else args.scheduler_timeout
+
+
 def _import_plotting() -> None:
     """Import matplotlib for the figure at the end (a thread runs it during the run)."""
     import matplotlib.backends.backend_agg  # noqa: F401
@@ -419,28 +446,35 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
     prog = _Progress(sum(p.photons * p.theta_i.size for _, p in case_plans), len(todo), quiet)
     if case_plans and not _kernel_cached():
         prog.log("compiling the numba kernel (first run only; cached afterwards) ...")
-    executor = (
-        InProcessExecutor(threads)
-        if args.scheduler is None
-        else DaskExecutor(args.scheduler, args.workers)
-    )
     by_case = {c.index: c for c in plan.cases}
     stacks = {c.index: c.stack for c in plan.cases}
     case0 = None  # (Result, analytic single-scatter BRDF) of case 0, when run here
+    executor = None
     try:
-        computed = compute_cases(case_plans, stacks, executor, prog.photons_done)
-        for finished, results, brdf1, btdf1 in computed:
-            cases = [by_case[idx] for idx in finished]
-            for case, res in zip(cases, results, strict=True):
-                res.info["case_label"] = case.label
-            writer.commit_many(
-                finished, results, [c.params for c in cases], [c.channel or "" for c in cases],
-                brdf1, btdf1,
-            )  # fmt: skip
-            for k, (idx, res) in enumerate(zip(finished, results, strict=True)):
-                if idx == 0:  # kept for the figure
-                    case0 = (res, brdf1[k])
-                prog.case_done(by_case[idx].label, res.wall_time)
+        try:
+            computed = ()
+            if case_plans:  # a cluster only for cases to compute (inside: Ctrl-C, wait)
+                if args.scheduler is None:
+                    executor = InProcessExecutor(threads)
+                else:
+                    timeout = _scheduler_timeout(args)
+                    executor = DaskExecutor(args.scheduler, args.workers, timeout, prog.log)
+                computed = compute_cases(case_plans, stacks, executor, prog.photons_done)
+            for finished, results, brdf1, btdf1 in computed:
+                cases = [by_case[idx] for idx in finished]
+                for case, res in zip(cases, results, strict=True):
+                    res.info["case_label"] = case.label
+                writer.commit_many(
+                    finished, results, [c.params for c in cases],
+                    [c.channel or "" for c in cases], brdf1, btdf1,
+                )  # fmt: skip
+                for k, (idx, res) in enumerate(zip(finished, results, strict=True)):
+                    if idx == 0:  # kept for the figure
+                        case0 = (res, brdf1[k])
+                    prog.case_done(by_case[idx].label, res.wall_time)
+        finally:  # first, so that the cluster's own last log lines come before ours
+            if executor is not None:
+                executor.close()
     except KeyboardInterrupt:
         prog.close()
         writer.close()
@@ -450,8 +484,6 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
             file=sys.stderr,
         )
         return EXIT_FAILURE
-    finally:
-        executor.close()
     prog.close()
     writer.close()
 
@@ -542,6 +574,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except Exception as exc:  # a run-time failure: a message, never a traceback
+        from .executor import SchedulerError  # loaded by _run
+
+        if isinstance(exc, SchedulerError):
+            print(
+                f"error: --scheduler {args.scheduler}: {exc}; --scheduler-timeout SECONDS "
+                "waits longer, --scheduler local runs on this machine",
+                file=sys.stderr,
+            )
+            return EXIT_USAGE
         if os.environ.get("SSS_DEBUG"):
             raise
         journal = out.with_name(out.name + ".journal")

@@ -20,7 +20,15 @@ from typing import Any
 
 from .engine import RunPlan
 
-__all__ = ["Job", "InProcessExecutor", "DaskExecutor", "split_jobs", "JOB_GROUPS"]
+__all__ = [
+    "Job",
+    "InProcessExecutor",
+    "DaskExecutor",
+    "SchedulerError",
+    "SCHEDULER_TIMEOUT_S",
+    "split_jobs",
+    "JOB_GROUPS",
+]
 
 
 @dataclass(frozen=True)
@@ -295,6 +303,56 @@ def _worker_threads() -> int:
     return numba.config.NUMBA_NUM_THREADS
 
 
+def _quiet_logs() -> None:
+    import logging
+
+    logging.getLogger("distributed").setLevel(logging.ERROR)
+
+
+#: Seconds :class:`DaskExecutor` waits by default for a scheduler at an address to
+#: answer, and then again for its first worker to join.
+SCHEDULER_TIMEOUT_S = 10.0
+
+
+class SchedulerError(RuntimeError):
+    """A Dask scheduler that cannot run jobs: it does not answer, or no worker joins it."""
+
+
+def dask_setup(worker) -> None:  # noqa: ANN001 (a distributed.Worker)
+    """Preload of the LocalCluster's workers: they ignore SIGINT.
+
+    Ctrl-C at a terminal signals the whole process group, the workers too; the client
+    process alone handles it (it stores what is finished and shuts the cluster down),
+    so that the workers do not print tracebacks of their own. Applies to workers that
+    the nanny restarts, too.
+
+    Parameters
+    ----------
+    worker : distributed.Worker
+        The starting worker (unused).
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+async def _handshake(address: str, timeout: float) -> None:
+    """Open and close a connection to the Dask server at ``address``, in ``timeout`` s.
+
+    ``distributed.Client``'s timeout does not bound the handshake: a server that accepts
+    the connection and never answers (a dashboard's port, say) would keep it waiting
+    forever (dask/distributed#8071).
+    """
+    import asyncio
+
+    from distributed.comm import connect
+
+    comm = await asyncio.wait_for(connect(address, timeout=timeout), timeout)
+    await comm.close()
+
+
 class DaskExecutor:
     """Run jobs as Dask tasks on an embedded LocalCluster or an existing cluster.
 
@@ -303,45 +361,123 @@ class DaskExecutor:
     scheduler : str
         ``"local"`` starts a LocalCluster on this machine (loopback only) with
         ``workers`` processes, each with ``NUMBA_NUM_THREADS`` set to its share of the
-        cores; any other value is the address of a running scheduler
+        cores (also a worker that the nanny restarts after it died) and ignoring SIGINT
+        (:func:`dask_setup`); any other value is the address of a running scheduler
         (``tcp://HOST:PORT``), whose workers use the numba threads they were started with.
     workers : int, optional
         Worker processes of the LocalCluster (default: 2, or the core count if smaller).
         More workers than cores share them, with one numba thread each.
+    timeout : float, optional
+        With an address: seconds to wait for the scheduler to answer, and then, if it has
+        no worker, seconds to wait for one to join (s; default
+        :data:`SCHEDULER_TIMEOUT_S`, 10 s each).
+    log : callable, optional
+        Called with a line of text before waiting for a worker to join.
+
+    Raises
+    ------
+    SchedulerError
+        When the scheduler does not answer within ``timeout``, or no worker joins it
+        within ``timeout`` more.
+
+    Notes
+    -----
+    While a LocalCluster runs, this process's ``NUMBA_NUM_THREADS`` is the workers'
+    share (the nanny spawns a restarted worker with this process's environment, which
+    outranks distributed's pre-spawn config); :meth:`close` restores the caller's value.
+    Numba reads it once, on import, so this process's own threads do not change.
     """
 
-    def __init__(self, scheduler: str, workers: int | None = None) -> None:
-        from dask.distributed import Client, LocalCluster
+    def __init__(
+        self,
+        scheduler: str,
+        workers: int | None = None,
+        timeout: float = SCHEDULER_TIMEOUT_S,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        from dask.distributed import Client
 
         self._cluster = None
+        self._environ: dict[str, str | None] = {}  # the caller's values, until close()
         if scheduler == "local":
-            cores = os.cpu_count() or 1
-            n = workers or min(2, cores)
-            share = max(1, cores // n)
-            # set before the worker interpreters start (numba reads it once, on import):
-            # the workers are spawned with this process's environment, which outranks
-            # distributed's pre-spawn config. It is set for the spawn only, and the
-            # caller's value restored after, so that a later cluster gets its own share.
-            old = os.environ.get("NUMBA_NUM_THREADS")
-            os.environ["NUMBA_NUM_THREADS"] = str(share)
-            try:
-                self._cluster = LocalCluster(
-                    n_workers=n,
-                    threads_per_worker=1,
-                    processes=True,
-                    host="127.0.0.1",
-                    dashboard_address=None,
-                )
-            finally:
-                if old is None:
-                    os.environ.pop("NUMBA_NUM_THREADS", None)
-                else:
-                    os.environ["NUMBA_NUM_THREADS"] = old
-            self.client = Client(self._cluster)
+            self.client = Client(self._start_local(workers))
         else:
-            self.client = Client(scheduler, timeout="10s")
+            self.client = self._connect(scheduler, timeout, log)
         info = self.client.scheduler_info()
         self.workers = max(1, len(info.get("workers", {})))
+
+    def _start_local(self, workers: int | None):
+        """Start the LocalCluster, with the workers' share of the cores as
+        ``NUMBA_NUM_THREADS`` in this process's environment until :meth:`close`."""
+        from dask.distributed import LocalCluster
+
+        cores = os.cpu_count() or 1
+        n = workers or min(2, cores)
+        self._environ = {"NUMBA_NUM_THREADS": os.environ.get("NUMBA_NUM_THREADS")}
+        os.environ["NUMBA_NUM_THREADS"] = str(max(1, cores // n))
+        try:
+            self._cluster = LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+                # its HTTP server (metrics, no dashboard) on a free port: no warning
+                # when another cluster holds the default one
+                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                preload=[__name__],  # dask_setup: the workers ignore SIGINT
+            )
+        except BaseException:
+            self._restore_environ()
+            raise
+        return self._cluster
+
+    def _connect(self, scheduler: str, timeout: float, log):
+        """A client of the scheduler at ``scheduler`` that has at least one worker."""
+        import asyncio
+        from concurrent.futures import ThreadPoolExecutor
+
+        from dask.distributed import Client
+
+        t0 = time.monotonic()
+        try:
+            # in a thread of its own: also when the caller's thread runs an event loop
+            with ThreadPoolExecutor(1) as pool:
+                pool.submit(asyncio.run, _handshake(scheduler, timeout)).result()
+            client = Client(scheduler, timeout=max(1.0, timeout - (time.monotonic() - t0)))
+        except (OSError, TimeoutError) as exc:
+            if time.monotonic() - t0 < 0.9 * timeout:  # an answer, but not a scheduler's
+                raise SchedulerError(
+                    f"no Dask scheduler there ({type(exc).__name__}: {exc}; check that this "
+                    "is the scheduler's address, not its dashboard's)"
+                ) from None
+            raise SchedulerError(
+                f"no Dask scheduler answered within {timeout:g} s (check that it is running "
+                "and that this is its address, the scheduler's, not its dashboard's)"
+            ) from None
+        try:
+            if not client.scheduler_info().get("workers"):
+                if log is not None:
+                    log(f"waiting up to {timeout:g} s for a worker to join {scheduler} ...")
+                client.wait_for_workers(1, timeout=timeout)
+        except TimeoutError:
+            client.close()
+            raise SchedulerError(
+                f"the scheduler has no worker (none joined within {timeout:g} s; start "
+                f"workers, e.g. 'dask worker {scheduler}')"
+            ) from None
+        except BaseException:
+            client.close()
+            raise
+        return client
+
+    def _restore_environ(self) -> None:
+        for name, old in self._environ.items():
+            if old is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = old
+        self._environ = {}
 
     def worker_threads(self) -> dict:
         """``{worker address: NUMBA_NUM_THREADS}`` as seen by each worker."""
@@ -357,8 +493,9 @@ class DaskExecutor:
         for job in jobs:
             fut = self.client.submit(run_job, job, pure=False)
             futures[fut] = job
-        for fut in as_completed(futures):
-            tallies, seconds = fut.result()
+        # results gathered by as_completed itself: this thread then waits only on its
+        # condition, where Ctrl-C is safe (in distributed's sync() it may log a traceback)
+        for fut, (tallies, seconds) in as_completed(futures, with_results=True):
             job = futures[fut]
             if progress is not None:
                 progress(job.photons)
@@ -376,7 +513,20 @@ class DaskExecutor:
             yield [item] if finish is None else finish([item])
 
     def close(self) -> None:
-        """Close the client and, if embedded, the cluster."""
-        self.client.close()
-        if self._cluster is not None:
-            self._cluster.close()
+        """Close the client and, if embedded, the cluster (and restore the caller's
+        ``NUMBA_NUM_THREADS``).
+
+        An embedded cluster's workers log errors only from here on: closing them while
+        they run a job (after Ctrl-C, or an error) is no news to report.
+        """
+        try:
+            if self._cluster is not None:
+                try:
+                    self.client.run(_quiet_logs)
+                except Exception:  # noqa: BLE001 (only decides some log lines)
+                    pass
+            self.client.close()
+            if self._cluster is not None:
+                self._cluster.close()
+        finally:
+            self._restore_environ()

@@ -1,0 +1,235 @@
+"""run_sim.py on Dask when things go wrong: a scheduler that does not answer or has no
+worker, a worker killed mid-sweep, Ctrl-C. Each run is a subprocess of ``run_sim.py``."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+from test_cli import ROOT, RUN_SIM, SMALL, _assert_same_numbers, _cli
+
+pytest.importorskip("dask.distributed")
+
+from sss.io import load  # noqa: E402
+
+# 8 cases of ~0.1 s each on one core: a sweep still running when its first case is done
+SWEEP = SMALL.replace("photons = 3000", "photons = 40000") + (
+    '\n[sweep]\n"layer.1.optical_depth" = [0.5, 1.0, 2.0, 4.0, 0.7, 1.5, 3.0, 6.0]\n'
+)
+N_CASES = 8
+
+
+def _popen(*args: str) -> subprocess.Popen:
+    """``run_sim.py`` in a session of its own (its process group is that of a terminal
+    job: Ctrl-C signals it all), stderr read line by line."""
+    return subprocess.Popen(
+        [sys.executable, str(RUN_SIM), *args], cwd=ROOT, text=True,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True,
+    )  # fmt: skip
+
+
+def _read_until(proc: subprocess.Popen, prefix: str) -> list[str]:
+    """stderr lines of ``proc`` up to the first that starts with ``prefix``."""
+    lines = []
+    for line in proc.stderr:
+        lines.append(line)
+        if line.startswith(prefix):
+            return lines
+    raise AssertionError(f"no line {prefix!r} in:\n{''.join(lines)}")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    """The sweep's config and its in-process result."""
+    tmp = tmp_path_factory.mktemp("dask")
+    cfg = tmp / "sweep.toml"
+    cfg.write_text(SWEEP)
+    ref = tmp / "ref.h5"
+    p = _cli(str(cfg), "--out", str(ref), "--quiet")
+    assert p.returncode == 0, p.stderr
+    return cfg, ref
+
+
+def _assert_scheduler_error(p: subprocess.CompletedProcess, address: str, what: str) -> None:
+    assert p.returncode == 2, p.stderr
+    assert "Traceback" not in p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"error: --scheduler {address}: {what}"), p.stderr
+    assert "--scheduler-timeout" in last
+
+
+# ---------------------------------------------------------------------------------------
+
+
+def test_scheduler_timeout_option():
+    import sss.cli
+    import sss.executor
+
+    assert sss.cli.SCHEDULER_TIMEOUT_S == sss.executor.SCHEDULER_TIMEOUT_S
+    p = _cli("configs/skin.toml", "--scheduler-timeout", "0")
+    assert p.returncode == 2
+    assert "--scheduler-timeout must be a number of seconds > 0, got '0'" in p.stderr
+
+
+@pytest.mark.parametrize("server", ["nothing", "silent"])
+def test_a_scheduler_that_does_not_answer_fails_in_bounded_time(tmp_path, sweep, server):
+    """Nothing listening (connection refused), or a listener that never answers (like a
+    dashboard's port: distributed's own timeout does not cover its handshake, and the run
+    used to wait forever): exit 2 after --scheduler-timeout, naming --scheduler and the
+    address, and nothing written."""
+    cfg, _ = sweep
+    out = tmp_path / "x.h5"
+    with socket.socket() as listener:
+        if server == "silent":  # the kernel accepts connections; no one reads them
+            listener.bind(("127.0.0.1", 0))
+            listener.listen(8)
+            port = listener.getsockname()[1]
+        else:
+            port = _free_port()
+        address = f"tcp://127.0.0.1:{port}"
+        t0 = time.monotonic()
+        p = _cli(str(cfg), "--out", str(out), "--scheduler", address,
+                 "--scheduler-timeout", "2", timeout=60)  # fmt: skip
+        elapsed = time.monotonic() - t0
+    _assert_scheduler_error(p, address, "no Dask scheduler answered within 2 s")
+    assert elapsed < 2 + 10, elapsed  # the wait, and the start of the interpreter
+    assert sorted(os.listdir(tmp_path)) == []
+
+
+def _scheduler_only():
+    """A scheduler with no worker, in this process (its workers, if any: threads)."""
+    from dask.distributed import LocalCluster
+
+    return LocalCluster(
+        n_workers=0, processes=False, protocol="tcp", host="127.0.0.1",
+        dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+    )  # fmt: skip
+
+
+def test_a_scheduler_without_workers_waits_then_fails(tmp_path, sweep):
+    """A scheduler that has no worker: the run says that it waits, for --scheduler-timeout
+    seconds, then exits 2 (it used to wait forever, silently)."""
+    cfg, _ = sweep
+    out = tmp_path / "x.h5"
+    with _scheduler_only() as cluster:
+        address = cluster.scheduler_address
+        p = _cli(str(cfg), "--out", str(out), "--scheduler", address,
+                 "--scheduler-timeout", "1.5", timeout=60)  # fmt: skip
+    assert f"waiting up to 1.5 s for a worker to join {address}" in p.stderr
+    _assert_scheduler_error(p, address, "the scheduler has no worker (none joined within 1.5 s")
+    assert not out.exists()
+
+
+def test_a_run_waiting_for_a_worker_goes_on_when_one_joins(tmp_path, sweep):
+    cfg, ref = sweep
+    out = tmp_path / "late.h5"
+    with _scheduler_only() as cluster:
+        p = _popen(str(cfg), "--out", str(out), "--scheduler", cluster.scheduler_address,
+                   "--scheduler-timeout", "60")  # fmt: skip
+        try:
+            _read_until(p, "waiting up to 60 s for a worker")
+            cluster.scale(1)
+            rest = p.stderr.read()
+            assert p.wait(timeout=60) == 0, rest
+        finally:
+            p.kill()
+    _assert_same_numbers(ref, out)
+
+
+def test_a_worker_restarted_by_the_nanny_gets_its_share_of_the_cores():
+    """A LocalCluster worker that died is restarted with its share of the cores as
+    NUMBA_NUM_THREADS, like the first ones (it used to get all the cores)."""
+    from sss.executor import DaskExecutor
+
+    cores = os.cpu_count() or 1
+    if cores < 2:
+        pytest.skip("one core: every share is 1")
+    before = os.environ.get("NUMBA_NUM_THREADS")
+    ex = DaskExecutor("local", 2)
+    try:
+        pids = ex.client.run(os.getpid)
+        os.kill(min(pids.values()), signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while True:  # until the restarted worker has joined
+            now = set(ex.client.scheduler_info()["workers"])
+            if len(now) == 2 and now != set(pids):
+                break
+            assert time.monotonic() < deadline, "the nanny did not restart the worker"
+            time.sleep(0.1)
+        seen = ex.worker_threads()
+    finally:
+        ex.close()
+    assert len(seen) == 2 and set(seen) != set(pids)
+    assert all(v == cores // 2 for v in seen.values()), seen
+    assert os.environ.get("NUMBA_NUM_THREADS") == before
+
+
+def test_a_worker_killed_mid_sweep_is_replaced_and_the_numbers_do_not_change(tmp_path, sweep):
+    """SIGKILL of a LocalCluster worker while the sweep runs: its jobs run again on the
+    restarted worker; the file equals the in-process run's."""
+    import psutil
+
+    cfg, ref = sweep
+    out = tmp_path / "killed.h5"
+    p = _popen(str(cfg), "--out", str(out), "--scheduler", "local", "--workers", "2")
+    try:
+        _read_until(p, "case 1/")
+        workers = [
+            c for c in psutil.Process(p.pid).children()
+            if any("multiprocessing.spawn" in a for a in c.cmdline())
+        ]  # fmt: skip
+        assert len(workers) == 2, workers
+        workers[0].send_signal(signal.SIGKILL)
+        rest = p.stderr.read()
+        assert p.wait(timeout=120) == 0, rest
+    finally:
+        p.kill()
+    assert "Traceback" not in rest
+    assert f"case {N_CASES}/{N_CASES} done" in rest  # cases finished after the kill
+    _assert_same_numbers(ref, out)
+
+
+def test_ctrl_c_stops_the_cluster_keeps_the_cases_and_the_rerun_resumes(tmp_path, sweep):
+    """SIGINT to the run's process group (Ctrl-C at a terminal): the run exits 1 within
+    seconds with one message, last, and no traceback (the workers used to print theirs);
+    its worker processes are gone; the finished cases are in the file and the rerun
+    computes only the others, with the numbers of an uninterrupted run."""
+    import psutil
+
+    cfg, ref = sweep
+    out = tmp_path / "int.h5"
+    args = (str(cfg), "--out", str(out), "--scheduler", "local", "--workers", "2")
+    p = _popen(*args)
+    try:
+        _read_until(p, "case 1/")
+        children = psutil.Process(p.pid).children(recursive=True)
+        os.killpg(p.pid, signal.SIGINT)
+        t0 = time.monotonic()
+        rest = p.stderr.read()
+        assert p.wait(timeout=30) == 1, rest
+        assert time.monotonic() - t0 < 15
+    finally:
+        p.kill()
+    assert "Traceback" not in rest and "KeyboardInterrupt" not in rest, rest
+    last = rest.strip().splitlines()[-1]
+    assert last.startswith("interrupted: ") and "rerun the same command to resume" in last
+    saved = int(last.split()[1])
+    assert 1 <= saved < N_CASES, last
+    _, alive = psutil.wait_procs(children, timeout=10)
+    assert not alive, alive
+    assert int(load(out).done.sum()) == saved
+    again = _cli(*args)
+    assert again.returncode == 0, again.stderr
+    assert f"resuming {out}: {saved} of {N_CASES} case(s) already done" in again.stdout
+    _assert_same_numbers(ref, out)
