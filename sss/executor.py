@@ -9,6 +9,7 @@ executor, worker count or thread count is used.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import queue
@@ -304,8 +305,6 @@ def _worker_threads() -> int:
 
 
 def _quiet_logs() -> None:
-    import logging
-
     logging.getLogger("distributed").setLevel(logging.ERROR)
 
 
@@ -495,7 +494,11 @@ class DaskExecutor:
             futures[fut] = job
         # results gathered by as_completed itself: this thread then waits only on its
         # condition, where Ctrl-C is safe (in distributed's sync() it may log a traceback)
-        for fut, (tallies, seconds) in as_completed(futures, with_results=True):
+        for fut, result in as_completed(futures, with_results=True):
+            if isinstance(result, BaseException):  # cancelled: e.g. the scheduler was lost
+                reason = getattr(result, "reason", type(result).__name__)
+                raise RuntimeError(f"Dask cancelled a job (reason: {reason})") from result
+            tallies, seconds = result
             job = futures[fut]
             if progress is not None:
                 progress(job.photons)
@@ -516,8 +519,10 @@ class DaskExecutor:
         """Close the client and, if embedded, the cluster (and restore the caller's
         ``NUMBA_NUM_THREADS``).
 
-        An embedded cluster's workers log errors only from here on: closing them while
-        they run a job (after Ctrl-C, or an error) is no news to report.
+        An embedded cluster's workers log errors only from here on, and the client
+        nothing while it closes: closing them while they run a job (after Ctrl-C, or an
+        error), or ending the client's attempts to reconnect to a lost scheduler, is no
+        news to report.
         """
         try:
             if self._cluster is not None:
@@ -525,7 +530,13 @@ class DaskExecutor:
                     self.client.run(_quiet_logs)
                 except Exception:  # noqa: BLE001 (only decides some log lines)
                     pass
-            self.client.close()
+            log = logging.getLogger("distributed.client")
+            level = log.level
+            log.setLevel(logging.CRITICAL)  # not its reconnection attempts, cancelled here
+            try:
+                self.client.close()
+            finally:
+                log.setLevel(level)
             if self._cluster is not None:
                 self._cluster.close()
         finally:

@@ -17,8 +17,8 @@ pytest.importorskip("dask.distributed")
 
 from sss.io import load  # noqa: E402
 
-# 8 cases of ~0.1 s each on one core: a sweep still running when its first case is done
-SWEEP = SMALL.replace("photons = 3000", "photons = 40000") + (
+# 8 cases of 0.1 to 0.5 s each on one core: a sweep still running when its first case is done
+SWEEP = SMALL.replace("photons = 3000", "photons = 200000") + (
     '\n[sweep]\n"layer.1.optical_depth" = [0.5, 1.0, 2.0, 4.0, 0.7, 1.5, 3.0, 6.0]\n'
 )
 N_CASES = 8
@@ -230,6 +230,51 @@ def test_ctrl_c_stops_the_cluster_keeps_the_cases_and_the_rerun_resumes(tmp_path
     assert not alive, alive
     assert int(load(out).done.sum()) == saved
     again = _cli(*args)
+    assert again.returncode == 0, again.stderr
+    assert f"resuming {out}: {saved} of {N_CASES} case(s) already done" in again.stdout
+    _assert_same_numbers(ref, out)
+
+
+def test_a_scheduler_lost_mid_sweep_fails_with_one_line_and_keeps_the_cases(tmp_path, sweep):
+    """The scheduler's process killed while the sweep runs: exit 1 within seconds, one
+    message line naming the cause and no traceback (there were the client's reconnection
+    traceback and a message of two lines); the finished cases are kept, and a rerun on a
+    LocalCluster completes them with the numbers of an uninterrupted run."""
+    cfg, ref = sweep
+    out = tmp_path / "lost.h5"
+    code = (
+        "import sys, time\n"
+        "from dask.distributed import LocalCluster\n"
+        "c = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,\n"
+        "                 protocol='tcp', host='127.0.0.1', dashboard_address=None,\n"
+        "                 scheduler_kwargs={'dashboard_address': '127.0.0.1:0'})\n"
+        "print(c.scheduler_address, flush=True)\n"
+        "time.sleep(300)\n"
+    )
+    cluster = subprocess.Popen(  # one job at a time, on one core: still busy at the kill
+        [sys.executable, "-c", code], cwd=ROOT, text=True, stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL, env={**os.environ, "NUMBA_NUM_THREADS": "1"},
+    )  # fmt: skip
+    try:
+        address = cluster.stdout.readline().strip()
+        p = _popen(str(cfg), "--out", str(out), "--scheduler", address)
+        try:
+            _read_until(p, "case 1/")
+            cluster.kill()
+            rest = p.stderr.read()
+            assert p.wait(timeout=60) == 1, rest
+        finally:
+            p.kill()
+    finally:
+        cluster.kill()
+        cluster.wait()
+    assert "Traceback" not in rest, rest
+    last = rest.strip().splitlines()[-1]
+    assert last.startswith("error: run failed: RuntimeError: Dask cancelled a job (reason: ")
+    assert "rerun the same command to resume" in last
+    saved = int(load(out).done.sum())
+    assert 1 <= saved < N_CASES
+    again = _cli(str(cfg), "--out", str(out), "--scheduler", "local", "--workers", "2")
     assert again.returncode == 0, again.stderr
     assert f"resuming {out}: {saved} of {N_CASES} case(s) already done" in again.stdout
     _assert_same_numbers(ref, out)
