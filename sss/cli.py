@@ -35,7 +35,8 @@ examples:
   run_sim.py configs/marble.toml --photons 1000000 --seed 7 --out results/marble_1e6.h5
   run_sim.py configs/skin.toml --set layer.0.g=0.85 --set "simulation.theta_i=[0, 60]"
   run_sim.py configs/sweep_thickness.toml --scheduler local --workers 2
-  run_sim.py configs/sweep_thickness.toml --scheduler tcp://10.0.0.5:8786
+  run_sim.py configs/sweep_thickness.toml --scheduler tcp://10.0.0.5:8786 --scheduler-timeout 120
+      a running Dask cluster; wait up to 120 s for it to answer and for a first worker
   run_sim.py study accuracy          speed against accuracy (python -m sss.study)
   run_sim.py infer DATA --prior CFG  layer parameters from a measured BRDF (sss.infer)
   run_sim.py validate                the published validation table (sss.validate)
