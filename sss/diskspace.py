@@ -11,13 +11,13 @@ HDF5 writes anything. This also covers what a free-space check cannot see: a quo
 another process filling the disk between the check and the write. :func:`release` frees
 what a finished file did not use.
 
-Where the platform or the file system has no such call (``EOPNOTSUPP``), :func:`reserve`
-does nothing, and the free-space check of :func:`ensure_free` is the only guard.
+Where the platform or the file system has no such call (``EOPNOTSUPP``), or it fails
+for any reason but a lack of space (a sandbox's ``EPERM``, say), :func:`reserve` does
+nothing, and the free-space check of :func:`ensure_free` is the only guard.
 """
 
 from __future__ import annotations
 
-import ctypes
 import errno
 import functools
 import os
@@ -32,10 +32,8 @@ __all__ = ["SPACE_MARGIN", "ensure_free", "reserve", "release"]
 SPACE_MARGIN = 16 << 20
 
 _FALLOC_FL_KEEP_SIZE = 1
-#: errno values of a file system or kernel without the call (not a lack of space).
-_UNSUPPORTED = frozenset(
-    {errno.EOPNOTSUPP, errno.ENOTSUP, errno.ENOSYS, errno.EINVAL, errno.ENODEV}
-)
+#: errno values that mean a lack of space (any other failure: the call is unusable here).
+_NO_SPACE = frozenset({errno.ENOSPC, errno.EDQUOT})
 
 
 def ensure_free(directory: str | os.PathLike, nbytes: int) -> None:
@@ -72,8 +70,10 @@ def _fallocate():
     if not sys.platform.startswith("linux"):
         return None
     try:
+        import ctypes
+
         libc = ctypes.CDLL(None, use_errno=True)
-    except OSError:
+    except (ImportError, OSError):
         return None
     fn = getattr(libc, "fallocate64", None)
     if fn is None and ctypes.sizeof(ctypes.c_void_p) >= 8:
@@ -102,23 +102,29 @@ def reserve(fd: int, nbytes: int, what: str | os.PathLike) -> bool:
     -------
     bool
         True when the blocks are reserved; False where the file system or the platform
-        cannot reserve (then nothing was done).
+        cannot reserve, or the call fails for another reason than space (then nothing
+        was done).
 
     Raises
     ------
     OSError
-        ``ENOSPC`` or ``EDQUOT`` (or another error of the call), naming ``what`` and the
-        bytes asked for, when the blocks cannot be had.
+        ``ENOSPC`` or ``EDQUOT``, naming ``what`` and the bytes asked for, when there is
+        not that much room (on the disk, or in the quota).
     """
     fn = _fallocate()
     if fn is None:
         return False
+    import ctypes
+
     size = os.fstat(fd).st_size
     length = max(0, int(nbytes)) + SPACE_MARGIN
-    if fn(fd, _FALLOC_FL_KEEP_SIZE, size, length) == 0:
-        return True
-    err = ctypes.get_errno()
-    if err in _UNSUPPORTED:
+    while True:
+        if fn(fd, _FALLOC_FL_KEEP_SIZE, size, length) == 0:
+            return True
+        err = ctypes.get_errno()
+        if err != errno.EINTR:  # a signal: the call is simply repeated
+            break
+    if err not in _NO_SPACE:
         return False
     raise OSError(
         err, f"cannot reserve {length} bytes of disk past the end of {what}: {os.strerror(err)}"

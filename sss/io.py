@@ -137,8 +137,12 @@ _RUN_BYTES = 8 << 20
 #: tables stay small (50 MB for 1000 cases); large tables are compressed, in threads.
 _COMPRESS_BYTES = 256 << 10
 #: Largest chunk of an uncompressed variable (several cases a chunk; within HDF5's
-#: default 1 MiB chunk cache).
+#: chunk cache, 1 MiB a dataset in HDF5 1.x, 8 MiB in 2.x).
 _CHUNK_BYTES = 512 << 10
+#: Bytes an HDF5 global-heap object takes beyond its data (header and alignment, with
+#: room to spare), and the smallest heap collection (:attr:`_Batch.text_bytes`).
+_HEAP_ITEM = 32
+_HEAP_COLLECTION = 4096
 #: Most buffers of one ``os.writev`` here (0: no writev; the parts are joined first).
 try:
     _IOV_MAX = int(os.sysconf("SC_IOV_MAX")) if hasattr(os, "writev") else 0
@@ -629,6 +633,18 @@ class _Batch:
     def row_bytes(self) -> int:
         """Bytes of the arrays of one case."""
         return sum(a[:1].nbytes for a in self.cols.values())
+
+    @functools.cached_property
+    def text_bytes(self) -> int:
+        """Most bytes the strings of all rows (``strs``, ``objs``, text parameters) take
+        in an HDF5 file: their UTF-8 text and a global-heap object each, and a heap
+        collection per string variable."""
+        text = json.dumps([self.strs, self.objs, self.params], default=str).encode("utf-8")
+        items = sum(len(v) for v in self.strs.values())
+        items += sum(1 + len(o[1]) for v in self.objs.values() for o in v)
+        items += sum(len(p) for p in self.params)
+        variables = len(self.strs) + len(self.objs) + len({k for p in self.params for k in p})
+        return len(text) + _HEAP_ITEM * items + _HEAP_COLLECTION * variables
 
     @functools.cached_property
     def layout(self) -> tuple:
@@ -1718,7 +1734,9 @@ class ResultWriter:
             else:
                 items = [(i, b, row) for b in batches for row, i in enumerate(b.cases)]
                 self._write_items(self._stage, items, self._stage_handles, self._stage_by_path)
-            # the data on disk now, while the kernel runs (the final fsync has less to do)
+            # the data on disk now (out of HDF5's cache, into the blocks reserved for them),
+            # while the kernel runs: the final fsync has less to do
+            self._stage.flush()
             os.fsync(self._stage.id.get_vfd_handle())
         except Exception as exc:  # noqa: BLE001 (an optimization; the journal has the data)
             self._stage_broke(exc)
@@ -1940,9 +1958,9 @@ class ResultWriter:
         Returns its swept-parameter variables (config path -> name)."""
         if self._stage is not None:
             try:
-                diskspace.ensure_free(self.path.parent, os.path.getsize(self.stage_path))
                 self._finish(self._stage, self._stage_handles, self._stage_by_path)
-                self._stage.flush()
+                self._stage.flush()  # all of it on disk: the copy's size is known
+                diskspace.ensure_free(self.path.parent, os.path.getsize(self.stage_path))
                 if self.tmp_path.exists():
                     self.tmp_path.unlink()
                 shutil.copyfile(self.stage_path, self.tmp_path)
@@ -2131,8 +2149,14 @@ class ResultWriter:
 
         targets = [self._variable(f, name, handles) for name in batch0.cols]
         fd = _disk_fd(f)
-        if fd is not None:  # first the blocks of every chunk the rows fall in
+        if fd is not None:
+            # HDF5 keeps written chunks in its cache (8 MiB a dataset) and gives them disk
+            # blocks only when it writes them out: flushed now, every earlier write lies in
+            # the reservation made for it, and this one starts at the file's true end. It
+            # covers every chunk the rows fall in and the strings' heap objects.
+            f.flush()
             need = sum(_span_bytes(ds, first, n) for ds in (*targets, handles["case_done"]))
+            need += sum(b.text_bytes for b in {id(b): b for b, _, _ in segments}.values())
             diskspace.reserve(fd, need, f.filename)
         for name, ds in zip(batch0.cols, targets, strict=True):
             if len(segments) == 1:
@@ -2448,16 +2472,18 @@ def load(
     """
     path = Path(path)
     jp = path.with_name(path.name + ".journal")
+    empty_journal = False  # read, and without a finished case
     if journal and jp.is_file():
         try:
             image = _recovered_image(path, jp)
+            empty_journal = image is None
         except (OSError, KeyError, ValueError) as exc:
             warnings.warn(f"ignoring the journal {jp}: {exc}", stacklevel=2)
             image = None
         if image is not None:
             return Results(path, _image=image, variables=variables)
     if not path.is_file():
-        held = " (its journal holds no finished case)" if journal and jp.is_file() else ""
+        held = " (its journal holds no finished case)" if empty_journal else ""
         raise FileNotFoundError(errno.ENOENT, f"no sss results file {path}{held}")
     return Results(path, variables=variables)
 

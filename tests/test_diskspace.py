@@ -44,6 +44,27 @@ def test_reserve_allocates_blocks_past_the_end_and_release_frees_them(tmp_path):
     assert os.stat(path).st_blocks * 512 < 1 << 20
 
 
+def test_a_reservation_interrupted_by_a_signal_is_repeated(tmp_path, monkeypatch):
+    calls = []
+
+    def fn(fd, mode, offset, length):
+        calls.append(length)
+        if len(calls) == 1:
+            ctypes.set_errno(errno.EINTR)
+            return -1
+        return 0
+
+    monkeypatch.setattr(diskspace, "_fallocate", lambda: fn)
+    path = tmp_path / "f.bin"
+    path.write_bytes(b"x")
+    fd = os.open(path, os.O_RDWR)
+    try:
+        assert diskspace.reserve(fd, 10, path) is True
+    finally:
+        os.close(fd)
+    assert calls == [10 + diskspace.SPACE_MARGIN] * 2
+
+
 @pytest.mark.parametrize("err", [errno.ENOSPC, errno.EDQUOT])
 def test_a_reservation_that_fails_is_a_clean_oserror(tmp_path, monkeypatch, err):
     fake = _failing(err)
@@ -62,8 +83,13 @@ def test_a_reservation_that_fails_is_a_clean_oserror(tmp_path, monkeypatch, err)
     assert fake.calls == [(fd, 1, 100, 1000 + diskspace.SPACE_MARGIN)]  # KEEP_SIZE, from EOF
 
 
-def test_a_file_system_without_reservations_is_left_to_the_free_space_check(tmp_path, monkeypatch):
-    fake = _failing(errno.EOPNOTSUPP)
+@pytest.mark.parametrize("err", [errno.EOPNOTSUPP, errno.EPERM])
+def test_a_file_system_without_reservations_is_left_to_the_free_space_check(
+    tmp_path, monkeypatch, err
+):
+    """No such call on this file system, or one that fails for another reason than space
+    (a sandbox's EPERM): the run goes on as without reservations."""
+    fake = _failing(err)
     monkeypatch.setattr(diskspace, "_fallocate", lambda: fake)
     path = tmp_path / "r.h5"
     write_all(path, 3)
@@ -74,50 +100,48 @@ def test_a_file_system_without_reservations_is_left_to_the_free_space_check(tmp_
     assert_same_variables(path, ref)
 
 
-def test_every_hdf5_data_write_stays_within_the_blocks_reserved_for_it(tmp_path, monkeypatch):
-    """Each run of rows written into an HDF5 file grows it by no more than was reserved for
-    it just before (measured on the real file, beyond a metadata allowance far below the
-    chunks a write allocates): the reservation counts every chunk the rows fall in, not
-    just their bytes. Cases of full-size tables (18 x 18 bins, 10 orders), committed in
-    waves that start and end inside chunks."""
+@pytest.mark.parametrize("info_bytes", [0, 50_000])
+def test_hdf5_never_writes_past_the_blocks_reserved_for_it(tmp_path, monkeypatch, info_bytes):
+    """Whenever a reservation is made, the file has not grown past the previous one, and
+    the finished file ends within the last: nothing HDF5 writes later (its chunk cache,
+    several MiB a dataset, flushed at close; the strings' heap) lands outside reserved
+    blocks. Measured on the real files with a margin of 256 KiB, far below what a wave of
+    these cases writes (full-size tables: 18 x 18 bins, 10 orders, 3 incident angles;
+    waves that start and end inside chunks; with and without long text per case)."""
     if diskspace._fallocate() is None:
         pytest.skip("no fallocate on this platform")
-    # beyond the table rows: HDF5 metadata (chunk-index nodes, heaps, attributes) and the
-    # short strings, left to the margin (SPACE_MARGIN, 16 MiB) in use; a first write here
-    # takes about 150 KiB of them
-    allowance = 256 << 10
+    monkeypatch.setattr(diskspace, "SPACE_MARGIN", 256 << 10)
     real = diskspace.reserve
-    asked = []
+    ends: dict[str, list[tuple[int, int]]] = {}  # file -> (size at the call, reserved end)
 
     def spy(fd, nbytes, what):
-        asked.append((os.fstat(fd).st_size, nbytes, real(fd, nbytes, what)))
-        return asked[-1][2]
+        size = os.fstat(fd).st_size
+        ends.setdefault(str(what), []).append((size, size + nbytes + diskspace.SPACE_MARGIN))
+        if not real(fd, nbytes, what):
+            pytest.skip("this file system cannot reserve blocks")
+        return True
 
     monkeypatch.setattr(diskspace, "reserve", spy)
-    real_put = ResultWriter._put_run
-    grown = []
-
-    def put(self, f, first, segments, handles, by_path):
-        f.flush()  # what came before (the layout) on disk first
-        real_put(self, f, first, segments, handles, by_path)
-        f.flush()
-        size, need, _ = asked[-1]  # the reservation this run made first
-        grown.append((os.path.getsize(f.filename) - size, need))
-
-    monkeypatch.setattr(ResultWriter, "_put_run", put)
-    res = simulate(Stack([Layer(optical_depth=1.0, albedo=0.9)]), [0.0], 200, seed=1)
-    n = 40
+    res = simulate(Stack([Layer(optical_depth=1.0, albedo=0.9)]), [0.0, 40.0, 70.0], 200,
+                   seed=1)  # fmt: skip
+    res.info["note"] = "x" * info_bytes
+    n = 120
     path = tmp_path / "r.h5"
-    with ResultWriter(path, CONFIG, n, commit_interval_s=0.0) as w:
-        for k0 in range(0, n, 7):
-            cases = list(range(k0, min(n, k0 + 7)))
+    with ResultWriter(path, CONFIG, n, commit_interval_s=3600.0) as w:
+        for k0 in range(0, n, 17):
+            cases = list(range(k0, min(n, k0 + 17)))
             w.commit_many(cases, [res] * len(cases))
-    if not all(ok for _, _, ok in asked):
-        pytest.skip("this file system cannot reserve blocks")
-    assert len(grown) >= 6
-    assert max(g for g, _ in grown) > 8 * allowance  # writes that allocate whole chunks
-    assert all(g <= need + allowance for g, need in grown), grown
+    stage = ends[str(w.stage_path)]
+    assert len(stage) >= 6
+    for (_, end), (size, _) in zip(stage[:-1], stage[1:], strict=True):
+        assert size <= end
+    assert os.path.getsize(path) <= stage[-1][1]  # the staging file became the results file
+    sizes = [size for size, _ in stage]
+    grown = [b - a for a, b in zip(sizes[:-1], sizes[1:], strict=True)]
+    assert max(grown) > 2 * diskspace.SPACE_MARGIN  # waves that grow the file by more than
+    # the margin: the bound is what holds
     assert os.stat(path).st_blocks * 512 < os.path.getsize(path) + (1 << 20)  # released
+    assert load(path).case(0).info["note"] == "x" * info_bytes
 
 
 def test_a_disk_that_fills_up_during_a_run_keeps_the_cases_and_resumes(tmp_path, monkeypatch):
