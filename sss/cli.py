@@ -7,11 +7,14 @@ interrupted run: the finished cases are kept and a rerun of the same command res
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
+import signal
 import sys
 import tempfile
+import threading
 import time
 import warnings
 from collections.abc import Iterator, Mapping, Sequence
@@ -165,7 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--scheduler-timeout", type=_timeout, default=None,
         metavar="SECONDS",
         help="with a tcp:// scheduler: seconds to wait for it to answer, then for a first "
-        f"worker to join (default {SCHEDULER_TIMEOUT_S:g} each; then exit 2)",
+        f"worker to join (default {SCHEDULER_TIMEOUT_S:g} each; then exit 1)",
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
     p.add_argument(
@@ -473,6 +476,7 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
                     if idx == 0:  # kept for the figure
                         case0 = (res, brdf1[k])
                     prog.case_done(by_case[idx].label, res.wall_time)
+                _check_interrupt()  # after these cases are stored
         finally:  # first, so that the cluster's own last log lines come before ours
             if executor is not None:
                 executor.close()
@@ -537,6 +541,43 @@ def quiet_openmp() -> None:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
+#: Set by a Ctrl-C during a run (:func:`_interruptible`).
+_INTERRUPTED = threading.Event()
+
+
+@contextlib.contextmanager
+def _interruptible():
+    """Ctrl-C during a run is not lost: SIGINT raises KeyboardInterrupt as usual and also
+    sets :data:`_INTERRUPTED`, which the run checks after each wave
+    (:func:`_check_interrupt`). A KeyboardInterrupt raised inside a callback that Python
+    runs on its own (a weakref's, a finalizer) is printed and dropped, and the run went
+    on to the end as if nothing had been pressed. Installed only over Python's default
+    handler, in the main thread."""
+    _INTERRUPTED.clear()
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    ):
+        yield
+        return
+
+    def on_sigint(signum, frame):
+        _INTERRUPTED.set()
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def _check_interrupt() -> None:
+    """Raise KeyboardInterrupt after a Ctrl-C that a callback swallowed."""
+    if _INTERRUPTED.is_set():
+        raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``run_sim.py``; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -570,7 +611,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .io import ResultFileConflict
 
     try:
-        return _run(args, plan, out)
+        with _interruptible():
+            return _run(args, plan, out)
     except ResultFileConflict as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -583,7 +625,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "waits longer, --scheduler local runs on this machine",
                 file=sys.stderr,
             )
-            return EXIT_USAGE
+            return EXIT_FAILURE  # a run-time condition (not up yet, workers queued)
         if os.environ.get("SSS_DEBUG"):
             raise
         journal = out.with_name(out.name + ".journal")

@@ -434,17 +434,30 @@ class DaskExecutor:
     def _connect(self, scheduler: str, timeout: float, log):
         """A client of the scheduler at ``scheduler`` that has at least one worker."""
         import asyncio
-        from concurrent.futures import ThreadPoolExecutor
 
         from dask.distributed import Client
 
+        # asyncio's timeout is the built-in TimeoutError from Python 3.11 on, not before
+        timeouts = (OSError, TimeoutError, asyncio.TimeoutError)
         t0 = time.monotonic()
         try:
-            # in a thread of its own: also when the caller's thread runs an event loop
-            with ThreadPoolExecutor(1) as pool:
-                pool.submit(asyncio.run, _handshake(scheduler, timeout)).result()
+            # in a thread of its own (also when the caller's thread runs an event loop), a
+            # daemon: Ctrl-C while it waits leaves at once, nothing waits for the handshake
+            failed: list[BaseException] = []
+
+            def handshake() -> None:
+                try:
+                    asyncio.run(_handshake(scheduler, timeout))
+                except BaseException as exc:  # noqa: BLE001 (raised in the caller's thread)
+                    failed.append(exc)
+
+            thread = threading.Thread(target=handshake, name="sss-handshake", daemon=True)
+            thread.start()
+            thread.join()
+            if failed:
+                raise failed[0]
             client = Client(scheduler, timeout=max(1.0, timeout - (time.monotonic() - t0)))
-        except (OSError, TimeoutError) as exc:
+        except timeouts as exc:
             if time.monotonic() - t0 < 0.9 * timeout:  # an answer, but not a scheduler's
                 raise SchedulerError(
                     f"no Dask scheduler there ({type(exc).__name__}: {exc}; check that this "
@@ -459,7 +472,7 @@ class DaskExecutor:
                 if log is not None:
                     log(f"waiting up to {timeout:g} s for a worker to join {scheduler} ...")
                 client.wait_for_workers(1, timeout=timeout)
-        except TimeoutError:
+        except timeouts[1:]:
             client.close()
             raise SchedulerError(
                 f"the scheduler has no worker (none joined within {timeout:g} s; start "

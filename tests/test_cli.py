@@ -465,3 +465,41 @@ def test_workers_reach_the_cheap_models_and_warnings_are_plain_lines(tmp_path, m
     assert seen["threads"] == 1
     shown = warnings.formatwarning(UserWarning("a test warning"), UserWarning, "x.py", 7, "code")
     assert shown == "warning: a test warning\n"
+
+
+def test_a_ctrl_c_that_a_callback_swallowed_still_stops_the_run(tmp_path, monkeypatch, capsys):
+    """A KeyboardInterrupt raised inside a callback Python runs on its own (a weakref's)
+    is printed and dropped: the run used to go on to the end. The SIGINT handler of a run
+    also sets a flag, checked once the cases of each wave are stored: the run stops there,
+    exit 1, with the finished cases kept (the 'interrupted' message)."""
+    import signal
+
+    from sss import cli
+    from sss.io import ResultWriter, load
+
+    cfg = tmp_path / "s.toml"
+    cfg.write_text(SMALL + '\n[sweep]\n"layer.1.optical_depth" = [0.5, 1.0, 2.0, 4.0]\n')
+    out = tmp_path / "s.h5"
+    real = ResultWriter.commit_many
+    pressed = []
+
+    def commit_many(self, *args, **kwargs):
+        real(self, *args, **kwargs)
+        if not pressed:  # Ctrl-C after the first wave, lost in a callback
+            pressed.append(True)
+            handler = signal.getsignal(signal.SIGINT)
+            assert handler is not signal.default_int_handler  # the run's own
+            try:
+                handler(signal.SIGINT, None)
+            except KeyboardInterrupt:
+                pass
+
+    monkeypatch.setattr(ResultWriter, "commit_many", commit_many)
+    monkeypatch.setattr("sss.executor.InProcessExecutor.WAVE_CHUNKS", 1)  # a wave a chunk
+    rc = cli.main([str(cfg), "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    assert err.strip().splitlines()[-1].startswith("interrupted: ")
+    done = int(load(out).done.sum())
+    assert 1 <= done < 4
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored

@@ -17,11 +17,15 @@ pytest.importorskip("dask.distributed")
 
 from sss.io import load  # noqa: E402
 
-# 8 cases of 0.1 to 0.5 s each on one core: a sweep still running when its first case is done
+# 24 cases of 0.1 to 0.5 s each on one core: a sweep still running when its first case is
+# reported (the first few are reported together, once the run's analytic kernels have
+# loaded, about 1 s into the jobs)
+DEPTHS = [0.5, 1.0, 2.0, 4.0, 0.7, 1.5, 3.0, 6.0]
+DEPTHS = DEPTHS + [d * 1.1 for d in DEPTHS] + [d * 1.2 for d in DEPTHS]
 SWEEP = SMALL.replace("photons = 3000", "photons = 200000") + (
-    '\n[sweep]\n"layer.1.optical_depth" = [0.5, 1.0, 2.0, 4.0, 0.7, 1.5, 3.0, 6.0]\n'
+    f'\n[sweep]\n"layer.1.optical_depth" = {DEPTHS}\n'
 )
-N_CASES = 8
+N_CASES = len(DEPTHS)
 
 
 def _popen(*args: str) -> subprocess.Popen:
@@ -62,7 +66,7 @@ def sweep(tmp_path_factory):
 
 
 def _assert_scheduler_error(p: subprocess.CompletedProcess, address: str, what: str) -> None:
-    assert p.returncode == 2, p.stderr
+    assert p.returncode == 1, p.stderr  # a run-time failure: it may not be up yet
     assert "Traceback" not in p.stderr
     last = p.stderr.strip().splitlines()[-1]
     assert last.startswith(f"error: --scheduler {address}: {what}"), p.stderr
@@ -107,6 +111,32 @@ def test_a_scheduler_that_does_not_answer_fails_in_bounded_time(tmp_path, sweep,
     assert sorted(os.listdir(tmp_path)) == []
 
 
+def test_ctrl_c_while_waiting_for_a_scheduler_to_answer_stops_at_once(tmp_path, sweep):
+    """Ctrl-C during the handshake with a listener that never answers: the run stops
+    within seconds (it used to wait for the rest of --scheduler-timeout), nothing
+    written."""
+    cfg, _ = sweep
+    out = tmp_path / "x.h5"
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(8)
+        address = f"tcp://127.0.0.1:{listener.getsockname()[1]}"
+        p = _popen(str(cfg), "--out", str(out), "--scheduler", address,
+                   "--scheduler-timeout", "120")  # fmt: skip
+        try:
+            time.sleep(4.0)  # the interpreter has started and waits for the answer
+            assert p.poll() is None
+            os.killpg(p.pid, signal.SIGINT)
+            t0 = time.monotonic()
+            rest = p.stderr.read()
+            assert p.wait(timeout=60) == 1, rest
+            assert time.monotonic() - t0 < 10, rest
+        finally:
+            p.kill()
+    assert "Traceback" not in rest, rest
+    assert not out.exists()
+
+
 def _scheduler_only():
     """A scheduler with no worker, in this process (its workers, if any: threads)."""
     from dask.distributed import LocalCluster
@@ -119,7 +149,7 @@ def _scheduler_only():
 
 def test_a_scheduler_without_workers_waits_then_fails(tmp_path, sweep):
     """A scheduler that has no worker: the run says that it waits, for --scheduler-timeout
-    seconds, then exits 2 (it used to wait forever, silently)."""
+    seconds, then exits 1 (it used to wait forever, silently)."""
     cfg, _ = sweep
     out = tmp_path / "x.h5"
     with _scheduler_only() as cluster:
