@@ -398,11 +398,21 @@ class DaskExecutor:
 
         self._cluster = None
         self._environ: dict[str, str | None] = {}  # the caller's values, until close()
-        if scheduler == "local":
-            self.client = Client(self._start_local(workers))
-        else:
-            self.client = self._connect(scheduler, timeout, log)
-        info = self.client.scheduler_info()
+        cluster = self._start_local(workers) if scheduler == "local" else None
+        client = None
+        try:  # nothing left running, and the caller's environment back, on a failure
+            client = Client(cluster) if cluster is not None else None
+            if client is None:
+                client = self._connect(scheduler, timeout, log)
+            info = client.scheduler_info()
+        except BaseException:
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+            self._restore_environ()
+            raise
+        self.client = client
         self.workers = max(1, len(info.get("workers", {})))
 
     def _start_local(self, workers: int | None):

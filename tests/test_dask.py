@@ -308,3 +308,34 @@ def test_a_scheduler_lost_mid_sweep_fails_with_one_line_and_keeps_the_cases(tmp_
     assert again.returncode == 0, again.stderr
     assert f"resuming {out}: {saved} of {N_CASES} case(s) already done" in again.stdout
     _assert_same_numbers(ref, out)
+
+
+def test_a_client_that_fails_after_the_local_cluster_started_leaves_nothing_running(
+    monkeypatch,
+):
+    """The cluster is closed and the caller's NUMBA_NUM_THREADS restored when the client
+    cannot be made (it used to leave the cluster running and the workers' share set)."""
+    import dask.distributed
+
+    from sss.executor import DaskExecutor
+
+    class Failed(Exception):
+        pass
+
+    def client(*args, **kwargs):
+        raise Failed("no client")
+
+    started = []
+    real_start = DaskExecutor._start_local
+
+    def start(self, workers):
+        started.append(real_start(self, workers))
+        return started[-1]
+
+    before = os.environ.get("NUMBA_NUM_THREADS")
+    monkeypatch.setattr(DaskExecutor, "_start_local", start)
+    monkeypatch.setattr(dask.distributed, "Client", client)
+    with pytest.raises(Failed):
+        DaskExecutor("local", 1)
+    assert started and str(started[0].status) == "Status.closed"
+    assert os.environ.get("NUMBA_NUM_THREADS") == before
