@@ -887,28 +887,39 @@ def _grazing_breakpoints(
     reflect: bool, cos_i: float, n: NDArray[np.float64], t_edges: NDArray[np.float64]
 ) -> tuple[float, ...]:
     """Breakpoints (degrees) in ``theta_o`` that resolve the horizon of a BRDF at grazing
-    incidence on a layer index-matched to the medium above.
+    incidence on a layer of (nearly) the index of the medium above.
 
-    Inside such a layer the light runs at the outside cosine ``m_i``, and its single
-    scattering leaves through the top with the factor ``1 / (m_i + m_o)`` (PHYSICS.md
-    section 5); weighted by the bin measure ``m_o dm_o`` it turns from ``m_o / m_i`` to 1
-    over ``m_o`` of a few ``m_i``. At ``theta_i = 89.99`` deg (``m_i = 1.7e-4``) that is
-    far below the first Gauss node of a 5-degree bin at the horizon: 16 points left
-    errors of 5e-4 there (1e-5 at 89.9 deg, 1e-12 at 89 deg). Pieces at
-    ``m_o = m_i 3^k`` (``k >= -1``) out to the largest bin width are placed when ``m_i``
-    is below a tenth of that width (in radians); none for the BTDF, for a layer of
-    another index than the medium above (its internal cosines stay away from 0), or at
-    ``m_i = 0`` (no light enters).
+    Inside layer ``k`` the light runs at the cosine ``c_k`` (``= m_i`` when index-matched),
+    and its single scattering leaves through the top with the factor ``1 / (c_k + c_o)``
+    (PHYSICS.md section 5), ``c_o`` the viewer's cosine in the layer; weighted by the bin
+    measure ``m_o dm_o`` it turns over within a few ``c_k`` of the horizon. At
+    ``theta_i = 89.99`` deg on a matched layer (``c_k = 1.7e-4``) that is far below the
+    first Gauss node of a 5-degree bin: 16 points left errors of 5e-4 there (1e-5 at 89.9
+    deg, 1e-12 at 89 deg). For every layer with ``c_k`` below a tenth of the largest bin
+    width (radians), pieces are placed where ``c_o = c_k 3^j`` (``j >= -1``), seen outside
+    (``m_o^2 = 1 - (n_k / n_0)^2 (1 - c_o^2)``), and at ``m_o = c_k 3^j`` as well (the two
+    agree for a matched layer; a nearly matched one needs both), out to that width. None
+    for the BTDF, or where no light enters (``m_i = 0``).
     """
     span = float(np.radians(np.max(np.diff(t_edges))))
-    if not reflect or not 0.0 < cos_i < 0.1 * span or not np.any(n[1:-1] == n[0]):
+    if not reflect or not 0.0 < cos_i:
         return ()
-    out = []
-    m = cos_i / _GRAZING_RATIO
-    while m < np.sin(span):
-        out.append(float(np.degrees(np.arccos(m))))
-        m *= _GRAZING_RATIO
-    return tuple(out)
+    sin2 = 1.0 - cos_i * cos_i
+    top = float(np.sin(span))
+    out: set[float] = set()
+    for nk in n[1:-1]:
+        r2 = (nk / n[0]) ** 2
+        inside = 1.0 - sin2 / r2  # c_k^2
+        if not 0.0 < inside < (0.1 * span) ** 2:
+            continue
+        c = np.sqrt(inside) / _GRAZING_RATIO
+        while c < top:
+            outside = 1.0 - r2 * (1.0 - c * c)  # m_o^2 of the viewer's cosine c
+            for m in (c, np.sqrt(outside) if outside > 0.0 else 0.0):
+                if 0.0 < m < top:
+                    out.add(float(np.degrees(np.arccos(m))))
+            c *= _GRAZING_RATIO
+    return tuple(sorted(out))
 
 
 def _peak_breakpoints(

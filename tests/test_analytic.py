@@ -1135,10 +1135,13 @@ def test_peak_pieces_only_where_a_layer_is_that_anisotropic():
     assert t_bps[0] == 0.0 and p_bps == ()  # normal incidence: a peak at the pole
 
 
-@pytest.mark.parametrize("g", [0.0, 0.5, 0.9])
-@pytest.mark.parametrize("theta_i", [89.9, 89.99])
+@pytest.mark.parametrize(
+    "g,theta_i,n",
+    [(g, t, 1.0) for g in (0.0, 0.5, 0.9) for t in (89.9, 89.99)]
+    + [(0.5, 89.99, 1.0 + 1e-9), (0.5, 89.99, 1.0 + 1e-6)],  # nearly matched
+)
 def test_tables_resolve_the_horizon_at_grazing_incidence_on_an_index_matched_layer(
-    monkeypatch, g, theta_i
+    monkeypatch, g, theta_i, n
 ):
     """Light at grazing incidence on a layer of the index above scatters out through the
     top with the factor 1 / (m_i + m_o): weighted by m_o it rises from 0 to 1 within a
@@ -1146,14 +1149,17 @@ def test_tables_resolve_the_horizon_at_grazing_incidence_on_an_index_matched_lay
     toward the horizon) equal an independent quadrature of the point BRDF over the bins
     at the horizon (adaptive in m_o = cos theta_o, with the kink as break points; 64
     Gauss points in phi, where the integrand is smooth) to 1e-10; the plain 16-point rule
-    was off by 1e-5 (89.9 deg) and 5e-4 (89.99 deg)."""
-    stack = Stack([Layer(optical_depth=1.0, albedo=0.9, g=g, n=1.0)])
+    was off by 1e-5 (89.9 deg) and 5e-4 (89.99 deg). Also for a layer of nearly the index
+    above (the light's cosine inside, not outside, sets where the pieces go)."""
+    stack = Stack([Layer(optical_depth=1.0, albedo=0.9, g=g, n=n)])
     to, ph = np.linspace(0.0, 90.0, 19), np.linspace(0.0, 180.0, 19)
     table = an.single_scatter_brdf_table(stack, [theta_i], to, ph)[0]
     m_i = math.cos(math.radians(theta_i))
+    c_k = math.sqrt(1.0 - (1.0 - m_i * m_i) / n**2)  # the light's cosine in the layer
     m_lo = math.cos(math.radians(to[-2]))
     x, w = np.polynomial.legendre.leggauss(64)
-    kinks = [m_i * 3.0**k for k in range(-1, 8) if m_i * 3.0**k < m_lo]
+    scales = [c * 3.0**k for c in (m_i, c_k) for k in range(-1, 9)]
+    kinks = sorted({m for m in scales if m < m_lo})
     for b in (0, 9, 17):
         p0, p1 = ph[b], ph[b + 1]
         phis = p0 + (p1 - p0) * 0.5 * (x + 1.0)
