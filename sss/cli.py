@@ -674,7 +674,8 @@ def _memory_available() -> int | None:
 
 
 def _run_problem(args, plan, out: Path) -> str | None:
-    """What makes a valid config unrunnable here (a usage error), or None: more threads
+    """What makes a valid config unrunnable here (a usage error), or None: an option
+    without effect (``--scheduler-timeout`` without a tcp:// scheduler), more threads
     than numba has, tables whose least memory need exceeds this machine's memory, or an
     output directory that cannot be created or written in. The message names the option
     or config key, as the config's own messages do."""
@@ -684,6 +685,12 @@ def _run_problem(args, plan, out: Path) -> str | None:
         cli = " [value from the command line]" if key in given else ""
         return f"{plan.source}: {key}: {what} (allowed: {allowed}){cli}"
 
+    if args.scheduler_timeout is not None and args.scheduler in (None, "local"):
+        return (
+            f"--scheduler-timeout = {args.scheduler_timeout:g} has no effect here: it is for "
+            "--scheduler tcp://HOST:PORT (a running cluster), not for "
+            + ("--scheduler local" if args.scheduler else "a run in this process")
+        )
     if args.scheduler is None and (args.workers or plan.simulation.threads):
         import numba
 

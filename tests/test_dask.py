@@ -84,13 +84,17 @@ def test_scheduler_timeout_option():
     p = _cli("configs/skin.toml", "--scheduler-timeout", "0")
     assert p.returncode == 2
     assert "--scheduler-timeout must be a number of seconds > 0, got '0'" in p.stderr
+    for where in ((), ("--scheduler", "local")):  # no effect without a tcp:// scheduler
+        p = _cli("configs/skin.toml", "--scheduler-timeout", "5", *where)
+        assert p.returncode == 2, p.stderr
+        assert p.stderr.startswith("error: --scheduler-timeout = 5 has no effect here")
 
 
 @pytest.mark.parametrize("server", ["nothing", "silent"])
 def test_a_scheduler_that_does_not_answer_fails_in_bounded_time(tmp_path, sweep, server):
     """Nothing listening (connection refused), or a listener that never answers (like a
     dashboard's port: distributed's own timeout does not cover its handshake, and the run
-    used to wait forever): exit 2 after --scheduler-timeout, naming --scheduler and the
+    used to wait forever): exit 1 after --scheduler-timeout, naming --scheduler and the
     address, and nothing written."""
     cfg, _ = sweep
     out = tmp_path / "x.h5"
