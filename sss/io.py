@@ -464,7 +464,8 @@ def _span_bytes(ds: h5py.Dataset, first: int, n: int) -> int:
     chunks = ds.chunks or ds.shape
     per = chunks[0]
     count = (first + n - 1) // per - first // per + 1
-    return count * int(np.prod(chunks, dtype=np.int64)) * ds.dtype.itemsize
+    item = 16 if ds.dtype.kind == "O" else ds.dtype.itemsize  # a string: a heap reference
+    return count * int(np.prod(chunks, dtype=np.int64)) * item
 
 
 def _fsync_file(path: Path) -> None:
@@ -1974,6 +1975,7 @@ class ResultWriter:
         try:
             diskspace.reserve(f.id.get_vfd_handle(), 0, self.tmp_path)  # the layout
             by_path = self._fill(f, new)
+            f.flush()  # a failed write raises here (in close, HDF5's errors are dropped)
             f.close()
             diskspace.release(self.tmp_path)
         except BaseException:
@@ -2008,6 +2010,7 @@ class ResultWriter:
                 f = self._stage
                 self._finish(f, self._stage_handles, self._stage_by_path)
                 by_path = dict(self._stage_by_path)
+                f.flush()  # a failed write raises here (in close, HDF5's errors are dropped)
                 f.close()
                 self._stage = None
                 diskspace.release(self.stage_path)
@@ -2110,7 +2113,13 @@ class ResultWriter:
             self._put_run(f, first, segments, handles, by_path)
 
     def _finish(self, f: h5py.File, handles: dict, by_path: dict) -> None:
-        """The value types of the swept parameters and the file attributes."""
+        """The value types of the swept parameters and the file attributes (their disk
+        blocks reserved first: the config text can be megabytes)."""
+        fd = _disk_fd(f)
+        if fd is not None:
+            f.flush()
+            diskspace.reserve(fd, 2 * len(self.config_toml.encode("utf-8")) + (64 << 10),
+                              f.filename)  # fmt: skip
         for path, name in by_path.items():
             kind = self._kinds.get(path)
             if kind is not None and handles[name].attrs.get("value_type") != kind:
@@ -2155,8 +2164,17 @@ class ResultWriter:
             # the reservation made for it, and this one starts at the file's true end. It
             # covers every chunk the rows fall in and the strings' heap objects.
             f.flush()
-            need = sum(_span_bytes(ds, first, n) for ds in (*targets, handles["case_done"]))
+            texts = [self._variable(f, name, handles) for name in (*batch0.strs, *batch0.objs)]
+            written = (*targets, *texts, handles["case_done"])
+            need = sum(_span_bytes(ds, first, n) for ds in written)
             need += sum(b.text_bytes for b in {id(b): b for b, _, _ in segments}.values())
+            paths = {path for b, r0, r1 in segments for pm in b.params[r0:r1] for path in pm}
+            for path in paths:  # swept parameters: their variables, or those to be made
+                name = by_path.get(path)
+                if name is not None:
+                    need += _span_bytes(handles[name], first, n)
+                else:
+                    need += 2 * _CHUNK_BYTES + (2 << 10)  # a new variable: a chunk or two
             diskspace.reserve(fd, need, f.filename)
         for name, ds in zip(batch0.cols, targets, strict=True):
             if len(segments) == 1:

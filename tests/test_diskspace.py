@@ -100,14 +100,17 @@ def test_a_file_system_without_reservations_is_left_to_the_free_space_check(
     assert_same_variables(path, ref)
 
 
-@pytest.mark.parametrize("info_bytes", [0, 50_000])
-def test_hdf5_never_writes_past_the_blocks_reserved_for_it(tmp_path, monkeypatch, info_bytes):
+@pytest.mark.parametrize("info_bytes,extras", [(0, False), (50_000, False), (0, True)])
+def test_hdf5_never_writes_past_the_blocks_reserved_for_it(
+    tmp_path, monkeypatch, info_bytes, extras
+):
     """Whenever a reservation is made, the file has not grown past the previous one, and
     the finished file ends within the last: nothing HDF5 writes later (its chunk cache,
     several MiB a dataset, flushed at close; the strings' heap) lands outside reserved
     blocks. Measured on the real files with a margin of 256 KiB, far below what a wave of
     these cases writes (full-size tables: 18 x 18 bins, 10 orders, 3 incident angles;
-    waves that start and end inside chunks; with and without long text per case)."""
+    waves that start and end inside chunks; with and without long text per case; with
+    swept parameters and a config of 2 MB, stored as an attribute)."""
     if diskspace._fallocate() is None:
         pytest.skip("no fallocate on this platform")
     monkeypatch.setattr(diskspace, "SPACE_MARGIN", 256 << 10)
@@ -127,10 +130,12 @@ def test_hdf5_never_writes_past_the_blocks_reserved_for_it(tmp_path, monkeypatch
     res.info["note"] = "x" * info_bytes
     n = 120
     path = tmp_path / "r.h5"
-    with ResultWriter(path, CONFIG, n, commit_interval_s=3600.0) as w:
+    config = CONFIG + ("# " + "x" * 2_000_000 + "\n" if extras else "")
+    with ResultWriter(path, config, n, commit_interval_s=3600.0) as w:
         for k0 in range(0, n, 17):
             cases = list(range(k0, min(n, k0 + 17)))
-            w.commit_many(cases, [res] * len(cases))
+            params = [{f"layers.0.p{j}": float(i) for j in range(8)} for i in cases]
+            w.commit_many(cases, [res] * len(cases), params if extras else None)
     stage = ends[str(w.stage_path)]
     assert len(stage) >= 6
     for (_, end), (size, _) in zip(stage[:-1], stage[1:], strict=True):
