@@ -322,6 +322,7 @@ def _run_models(plan, cases, writer, quiet: bool, threads: int | None) -> None:
         brdf1 = analytic.single_scatter_brdf_table(res.stack, res.theta_i, *edges)
         btdf1 = analytic.single_scatter_btdf_table(res.stack, res.theta_i, *edges)
         writer.commit(case.index, res, case.params, case.channel or "", brdf1, btdf1)
+        _check_interrupt()  # after the case is stored
         if not quiet:
             label = f" ({case.label})" if case.label else ""
             print(f"case {case.index}{label}: {res.method}: {res.info['reason']}")
@@ -402,6 +403,17 @@ def compute_cases(case_plans: Sequence, stacks: Mapping, executor, progress=None
         yield finished, results, brdf1, btdf1
 
 
+def _interrupted(writer, n_cases: int, out: Path) -> int:
+    """After Ctrl-C: close the writer (its finished cases stay), say so; exit 1."""
+    writer.close()
+    print(
+        f"interrupted: {len(writer.done_cases())} of {n_cases} case(s) saved in {out}; rerun "
+        "the same command to resume",
+        file=sys.stderr,
+    )
+    return EXIT_FAILURE
+
+
 def _scheduler_timeout(args) -> float:
     """``--scheduler-timeout``, s, or its default."""
     return SCHEDULER_TIMEOUT_S if args.scheduler_timeout is None else args.scheduler_timeout
@@ -444,7 +456,10 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
             )
     threads = args.workers if args.scheduler is None and args.workers else sim.threads
     if sim.method != "monte-carlo":  # cheap models, or auto: per case, in this process
-        _run_models(plan, todo, writer, quiet, threads)
+        try:
+            _run_models(plan, todo, writer, quiet, threads)
+        except KeyboardInterrupt:
+            return _interrupted(writer, len(plan.cases), out)
         todo = []
     case_plans = plan_cases(plan, todo)
     prog = _Progress(sum(p.photons * p.theta_i.size for _, p in case_plans), len(todo), quiet)
@@ -482,13 +497,7 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
                 executor.close()
     except KeyboardInterrupt:
         prog.close()
-        writer.close()
-        print(
-            f"interrupted: {len(writer.done_cases())} of {len(plan.cases)} case(s) saved in "
-            f"{out}; rerun the same command to resume",
-            file=sys.stderr,
-        )
-        return EXIT_FAILURE
+        return _interrupted(writer, len(plan.cases), out)
     prog.close()
     writer.close()
 

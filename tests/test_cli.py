@@ -503,3 +503,38 @@ def test_a_ctrl_c_that_a_callback_swallowed_still_stops_the_run(tmp_path, monkey
     done = int(load(out).done.sum())
     assert 1 <= done < 4
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+
+
+def test_ctrl_c_during_a_run_of_cheap_models_keeps_the_finished_cases(
+    tmp_path, monkeypatch, capsys
+):
+    """method = "single-scattering" runs case by case in this process: a Ctrl-C there (also
+    one a callback swallowed) stops after the current case with the 'interrupted' message
+    and exit 1 (it was a traceback), the finished cases kept."""
+    import signal
+
+    from sss import cli
+    from sss.io import ResultWriter, load
+
+    cfg = tmp_path / "s.toml"
+    cfg.write_text(
+        SMALL.replace("[simulation]\n", '[simulation]\nmethod = "single-scattering"\n')
+        + '\n[sweep]\n"layer.1.optical_depth" = [0.5, 1.0, 2.0, 4.0]\n'
+    )
+    out = tmp_path / "s.h5"
+    real = ResultWriter.commit
+
+    def commit(self, *args, **kwargs):
+        real(self, *args, **kwargs)
+        try:  # Ctrl-C after the first case, lost in a callback
+            signal.getsignal(signal.SIGINT)(signal.SIGINT, None)
+        except KeyboardInterrupt:
+            pass
+
+    monkeypatch.setattr(ResultWriter, "commit", commit)
+    rc = cli.main([str(cfg), "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith("interrupted: 1 of 4 case(s) saved")
+    assert int(load(out).done.sum()) == 1
