@@ -347,12 +347,7 @@ def _journal_records(journal: Path) -> list[tuple[int, int, int]]:
     "tail", ["truncated_record", "garbage", "bad_checksum", "zeros", "head_only"]
 )
 def test06_torn_journal_tail_is_ignored_and_truncated(tmp_path, tail):
-    path = tmp_path / "r.h5"
-    journal = Path(f"{path}.journal")
-    w = ResultWriter(path, CONFIG, 6, commit_interval_s=3600.0)
-    for i in range(3):
-        commit_case(w, i)
-    _kill(w)
+    path, journal = _killed_run(tmp_path, 6, 3)
     records = _journal_records(journal)
     assert [r[0] for r in records] == [-1, 0, 1, 2]
     good = journal.read_bytes()
@@ -418,15 +413,22 @@ def test07_conflicts_and_overwrite(tmp_path):
     assert load(other).done.all()
 
 
-def _journal_only(tmp_path: Path, n: int) -> tuple[Path, Path]:
-    """A killed run of ``n`` cases whose cases 0 and 1 are only in the journal."""
+def _killed_run(tmp_path: Path, n: int, committed: int) -> tuple[Path, Path]:
+    """A run of ``n`` cases killed after committing cases ``0 .. committed - 1``
+    (no snapshot after the first): its file and its journal."""
     path = tmp_path / "r.h5"
     w = ResultWriter(path, CONFIG, n, commit_interval_s=3600.0)
-    commit_case(w, 0)
-    commit_case(w, 1)
+    for i in range(committed):
+        commit_case(w, i)
     _kill(w)
-    path.unlink()  # only the journal is left: it carries the config
     return path, Path(f"{path}.journal")
+
+
+def _journal_only(tmp_path: Path, n: int) -> tuple[Path, Path]:
+    """A killed run of ``n`` cases whose cases 0 and 1 are only in the journal."""
+    path, journal = _killed_run(tmp_path, n, 2)
+    path.unlink()  # only the journal is left: it carries the config
+    return path, journal
 
 
 def test08_journal_conflicts(tmp_path):
@@ -968,12 +970,7 @@ def test_a_damaged_record_costs_only_its_own_cases(tmp_path):
     after it are still read (found again by their magic and checksums); a damaged header
     in front of intact records is refused with a clear message instead of being
     overwritten, and load() says why it ignores such a journal."""
-    path = tmp_path / "r.h5"
-    journal = Path(f"{path}.journal")
-    w = ResultWriter(path, CONFIG, 6, commit_interval_s=3600.0)
-    for i in range(4):
-        commit_case(w, i)
-    _kill(w)
+    path, journal = _killed_run(tmp_path, 6, 4)
     path.unlink(missing_ok=True)
     good = journal.read_bytes()
     records = _journal_records(journal)
