@@ -915,7 +915,9 @@ def _grazing_breakpoints(
         c = np.sqrt(inside) / _GRAZING_RATIO
         while c < top:
             outside = 1.0 - r2 * (1.0 - c * c)  # m_o^2 of the viewer's cosine c
-            for m in (c, np.sqrt(outside) if outside > 0.0 else 0.0):
+            seen = np.sqrt(outside) if outside > 0.0 else 0.0
+            # a matched layer sees c itself: one point, not two a rounding error apart
+            for m in (c,) if abs(seen - c) <= 1e-9 * c else (c, seen):
                 if 0.0 < m < top:
                     out.add(float(np.degrees(np.arccos(m))))
             c *= _GRAZING_RATIO
