@@ -421,12 +421,6 @@ def _revision_conflict(what: str, revision: int) -> str:
     )
 
 
-#: Free space kept (and reserved) beyond what the data of an HDF5 write need
-#: (:mod:`sss.diskspace`): HDF5 must never meet a full disk in the middle of a write (it
-#: cannot close such a file cleanly); the journal, plain appends, can.
-SPACE_MARGIN = diskspace.SPACE_MARGIN
-
-
 def _discard_h5(f: h5py.File, path: Path, handles: dict | None = None) -> None:
     """Close an HDF5 file being written, whatever state a failed write left it in, and
     remove it (a staging file or a snapshot image: the journal has its cases).
@@ -1319,7 +1313,7 @@ class ResultWriter:
     -----
     One writer per file, enforced with an advisory ``flock`` on ``<path>.lock`` where the
     file system supports it (released by the operating system however the process ends).
-    HDF5 files are written only while the space they need plus :data:`SPACE_MARGIN` is
+    HDF5 files are written only while the space they need plus :data:`sss.diskspace.SPACE_MARGIN` is
     free, and into disk blocks reserved for them first (:func:`sss.diskspace.reserve`,
     where the file system can: a quota, or another process filling the disk, then fails
     the reservation, not HDF5); otherwise the staging file is given up (with a warning)
