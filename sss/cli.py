@@ -39,7 +39,7 @@ examples:
   run_sim.py configs/skin.toml --set layer.0.g=0.85 --set "simulation.theta_i=[0, 60]"
   run_sim.py configs/sweep_thickness.toml --scheduler local --workers 2
   run_sim.py configs/sweep_thickness.toml --scheduler tcp://10.0.0.5:8786 --scheduler-timeout 120
-      a running Dask cluster; wait up to 120 s for it to answer and for a first worker
+      a running Dask cluster; wait up to 120 s for it to answer and for a worker
   run_sim.py study accuracy          speed against accuracy (python -m sss.study)
   run_sim.py infer DATA --prior CFG  layer parameters from a measured BRDF (sss.infer)
   run_sim.py validate                the published validation table (sss.validate)
@@ -168,7 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--scheduler-timeout", type=_timeout, default=None,
         metavar="SECONDS",
         help="with a tcp:// scheduler: seconds to wait for it to answer, then for a first "
-        f"worker to join (default {SCHEDULER_TIMEOUT_S:g} each; then exit 1)",
+        "worker to join, and for a worker to join again if all leave mid-run (default "
+        f"{SCHEDULER_TIMEOUT_S:g} each; then exit 1, finished cases kept)",
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
     p.add_argument(
@@ -610,10 +611,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"error: {line}", file=sys.stderr)
         return EXIT_USAGE
     out = plan.output_path
-    if args.dry_run:
+    problem = _option_problem(args)
+    if problem is None and args.dry_run:
         _dry_run(plan, out)
         return EXIT_OK
-    problem = _run_problem(args, plan, out)
+    problem = problem or _run_problem(args, plan, out)
     if problem is not None:
         print(f"error: {problem}", file=sys.stderr)
         return EXIT_USAGE
@@ -628,23 +630,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # a run-time failure: a message, never a traceback
         from .executor import SchedulerError  # loaded by _run
 
+        kept = _kept(out)
         if isinstance(exc, SchedulerError):
             print(
                 f"error: --scheduler {args.scheduler}: {exc}; --scheduler-timeout SECONDS "
-                "waits longer, --scheduler local runs on this machine",
+                "waits longer, --scheduler local runs on this machine"
+                + (f" ({kept})" if kept else ""),
                 file=sys.stderr,
             )
             return EXIT_FAILURE  # a run-time condition (not up yet, workers queued)
         if os.environ.get("SSS_DEBUG"):
             raise
-        journal = out.with_name(out.name + ".journal")
-        if journal.exists():
-            both = f" and {out} (sss.io.load reads both)" if out.exists() else ""
-            kept = f"finished cases are kept in {journal}{both}; rerun the same command to resume"
-        elif out.exists():
-            kept = f"finished cases are kept in {out}; rerun the same command to resume"
-        else:
-            kept = f"no case was finished, nothing was written to {out}"
+        kept = kept or f"no case was finished, nothing was written to {out}"
         print(
             f"error: run failed: {type(exc).__name__}: {exc} ({kept}; set SSS_DEBUG=1 for "
             "the traceback)",
@@ -682,9 +679,31 @@ def _memory_available() -> int | None:
     return have
 
 
+def _kept(out: Path) -> str | None:
+    """What a failed run left for its rerun to resume from, or None when nothing."""
+    journal = out.with_name(out.name + ".journal")
+    if journal.exists():
+        both = f" and {out} (sss.io.load reads both)" if out.exists() else ""
+        return f"finished cases are kept in {journal}{both}; rerun the same command to resume"
+    if out.exists():
+        return f"finished cases are kept in {out}; rerun the same command to resume"
+    return None
+
+
+def _option_problem(args) -> str | None:
+    """Options that contradict each other (a usage error, also for ``--dry-run``), or
+    None: ``--scheduler-timeout`` without a tcp:// scheduler has no effect."""
+    if args.scheduler_timeout is not None and args.scheduler in (None, "local"):
+        return (
+            f"--scheduler-timeout = {args.scheduler_timeout:g} has no effect here: it is for "
+            "--scheduler tcp://HOST:PORT (a running cluster), not for "
+            + ("--scheduler local" if args.scheduler else "a run in this process")
+        )
+    return None
+
+
 def _run_problem(args, plan, out: Path) -> str | None:
-    """What makes a valid config unrunnable here (a usage error), or None: an option
-    without effect (``--scheduler-timeout`` without a tcp:// scheduler), more threads
+    """What makes a valid config unrunnable here (a usage error), or None: more threads
     than numba has, tables whose least memory need exceeds this machine's memory, or an
     output directory that cannot be created or written in. The message names the option
     or config key, as the config's own messages do."""
@@ -694,12 +713,6 @@ def _run_problem(args, plan, out: Path) -> str | None:
         cli = " [value from the command line]" if key in given else ""
         return f"{plan.source}: {key}: {what} (allowed: {allowed}){cli}"
 
-    if args.scheduler_timeout is not None and args.scheduler in (None, "local"):
-        return (
-            f"--scheduler-timeout = {args.scheduler_timeout:g} has no effect here: it is for "
-            "--scheduler tcp://HOST:PORT (a running cluster), not for "
-            + ("--scheduler local" if args.scheduler else "a run in this process")
-        )
     if args.scheduler is None and (args.workers or plan.simulation.threads):
         import numba
 

@@ -309,8 +309,13 @@ def _quiet_logs() -> None:
 
 
 #: Seconds :class:`DaskExecutor` waits by default for a scheduler at an address to
-#: answer, and then again for its first worker to join.
+#: answer, and then again for its first worker to join; also how long a cluster that
+#: lost all its workers mid-run waits for one to join.
 SCHEDULER_TIMEOUT_S = 10.0
+
+#: Seconds between two counts of the cluster's workers while :class:`DaskExecutor`
+#: waits for a job to finish.
+WORKER_CHECK_S = 1.0
 
 
 class SchedulerError(RuntimeError):
@@ -368,7 +373,8 @@ class DaskExecutor:
         More workers than cores share them, with one numba thread each.
     timeout : float, optional
         With an address: seconds to wait for the scheduler to answer, and then, if it has
-        no worker, seconds to wait for one to join (s; default
+        no worker, seconds to wait for one to join. With either: while jobs run, seconds
+        a cluster that has lost all its workers waits for one to join (s; default
         :data:`SCHEDULER_TIMEOUT_S`, 10 s each).
     log : callable, optional
         Called with a line of text before waiting for a worker to join.
@@ -377,14 +383,14 @@ class DaskExecutor:
     ------
     SchedulerError
         When the scheduler does not answer within ``timeout``, or no worker joins it
-        within ``timeout`` more.
+        within ``timeout`` more; from :meth:`run`, when the cluster has had no worker
+        for ``timeout`` while jobs were left.
 
     Notes
     -----
-    While a LocalCluster runs, this process's ``NUMBA_NUM_THREADS`` is the workers'
-    share (the nanny spawns a restarted worker with this process's environment, which
-    outranks distributed's pre-spawn config); :meth:`close` restores the caller's value.
-    Numba reads it once, on import, so this process's own threads do not change.
+    The LocalCluster's workers get ``NUMBA_NUM_THREADS`` through the nanny's ``env``,
+    which outranks the environment they inherit; this process's environment is not
+    changed (two clusters open at once leave it as it was).
     """
 
     def __init__(
@@ -396,50 +402,51 @@ class DaskExecutor:
     ) -> None:
         from dask.distributed import Client
 
-        self._cluster = None
-        self._environ: dict[str, str | None] = {}  # the caller's values, until close()
-        cluster = self._start_local(workers) if scheduler == "local" else None
+        self._timeout = timeout
+        self._log = log
+        self._cluster = self._start_local(workers) if scheduler == "local" else None
         client = None
-        try:  # nothing left running, and the caller's environment back, on a failure
-            client = Client(cluster) if cluster is not None else None
-            if client is None:
+        try:  # nothing left running on a failure
+            if self._cluster is not None:
+                client = Client(self._cluster)
+            else:
                 client = self._connect(scheduler, timeout, log)
             info = client.scheduler_info()
         except BaseException:
-            if client is not None:
-                client.close()
-            if cluster is not None:
-                cluster.close()
-            self._restore_environ()
+            try:
+                if client is not None:
+                    client.close()
+            except Exception:  # noqa: BLE001 (the first failure is the one to report)
+                pass
+            finally:
+                if self._cluster is not None:
+                    self._cluster.close()
             raise
         self.client = client
         self.workers = max(1, len(info.get("workers", {})))
 
     def _start_local(self, workers: int | None):
-        """Start the LocalCluster, with the workers' share of the cores as
-        ``NUMBA_NUM_THREADS`` in this process's environment until :meth:`close`."""
+        """Start the LocalCluster; its workers (and those the nanny restarts) get their
+        share of the cores as ``NUMBA_NUM_THREADS``, this process's environment is left
+        as it is."""
         from dask.distributed import LocalCluster
 
         cores = os.cpu_count() or 1
         n = workers or min(2, cores)
-        self._environ = {"NUMBA_NUM_THREADS": os.environ.get("NUMBA_NUM_THREADS")}
-        os.environ["NUMBA_NUM_THREADS"] = str(max(1, cores // n))
-        try:
-            self._cluster = LocalCluster(
-                n_workers=n,
-                threads_per_worker=1,
-                processes=True,
-                host="127.0.0.1",
-                dashboard_address=None,
-                # its HTTP server (metrics, no dashboard) on a free port: no warning
-                # when another cluster holds the default one
-                scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                preload=[__name__],  # dask_setup: the workers ignore SIGINT
-            )
-        except BaseException:
-            self._restore_environ()
-            raise
-        return self._cluster
+        return LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            # its HTTP server (metrics, no dashboard) on a free port: no warning
+            # when another cluster holds the default one
+            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+            preload=[__name__],  # dask_setup: the workers ignore SIGINT
+            # the nanny's env outranks this process's environment and the dask config,
+            # also in a worker it restarts; set in the worker before numba is imported
+            env={"NUMBA_NUM_THREADS": str(max(1, cores // n))},
+        )
 
     def _connect(self, scheduler: str, timeout: float, log):
         """A client of the scheduler at ``scheduler`` that has at least one worker."""
@@ -493,14 +500,6 @@ class DaskExecutor:
             raise
         return client
 
-    def _restore_environ(self) -> None:
-        for name, old in self._environ.items():
-            if old is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = old
-        self._environ = {}
-
     def worker_threads(self) -> dict:
         """``{worker address: NUMBA_NUM_THREADS}`` as seen by each worker."""
         return self.client.run(_worker_threads)
@@ -517,7 +516,9 @@ class DaskExecutor:
             futures[fut] = job
         # results gathered by as_completed itself: this thread then waits only on its
         # condition, where Ctrl-C is safe (in distributed's sync() it may log a traceback)
-        for fut, result in as_completed(futures, with_results=True):
+        done = as_completed(futures, with_results=True)
+        while self._wait(done):
+            fut, result = next(done)
             if isinstance(result, BaseException):  # cancelled: e.g. the scheduler was lost
                 reason = getattr(result, "reason", type(result).__name__)
                 raise RuntimeError(f"Dask cancelled a job (reason: {reason})") from result
@@ -538,9 +539,52 @@ class DaskExecutor:
         for item in self.run(jobs, progress):
             yield [item] if finish is None else finish([item])
 
+    def _wait(self, done) -> bool:  # noqa: ANN001 (a distributed.as_completed)
+        """Wait until ``done`` has a finished job (True) or none is left (False).
+
+        The cluster's workers are counted every :data:`WORKER_CHECK_S` s of waiting; once
+        none is left, the wait goes on for ``timeout`` s (a worker that joins meanwhile
+        takes over the jobs), then raises :class:`SchedulerError`. Without this, a cluster
+        whose workers all left (killed, or their batch jobs ended) waited forever.
+        """
+        gone = None  # when no worker was first seen
+        check = time.monotonic() + WORKER_CHECK_S
+        while not done.has_ready():
+            if done.is_empty():
+                return False
+            now = time.monotonic()
+            if now >= check:
+                check = now + WORKER_CHECK_S
+                n = self._count_workers()
+                if n is None or n > 0:
+                    gone = None
+                elif gone is None:
+                    gone = now
+                    if self._log is not None:
+                        self._log(
+                            f"the cluster has no worker left; waiting up to {self._timeout:g} s "
+                            "for one to join ..."
+                        )
+                elif now - gone >= self._timeout:
+                    raise SchedulerError(
+                        f"all workers left the cluster and none joined within {self._timeout:g} s"
+                    )
+            with done.thread_condition:
+                done.thread_condition.wait(timeout=0.1)
+        return True
+
+    def _count_workers(self) -> int | None:
+        """The cluster's workers, or None when the scheduler cannot tell (lost: its
+        cancelled jobs then end the run)."""
+        if self.client.status != "running":
+            return None
+        try:
+            return len(self.client.nthreads())
+        except Exception:  # noqa: BLE001 (a lost scheduler; reported by the jobs)
+            return None
+
     def close(self) -> None:
-        """Close the client and, if embedded, the cluster (and restore the caller's
-        ``NUMBA_NUM_THREADS``).
+        """Close the client and, if embedded, the cluster (also if the client fails to).
 
         An embedded cluster's workers log errors only from here on, and the client
         nothing while it closes: closing them while they run a job (after Ctrl-C, or an
@@ -560,7 +604,6 @@ class DaskExecutor:
                 self.client.close()
             finally:
                 log.setLevel(level)
+        finally:
             if self._cluster is not None:
                 self._cluster.close()
-        finally:
-            self._restore_environ()

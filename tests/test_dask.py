@@ -85,9 +85,10 @@ def test_scheduler_timeout_option():
     assert p.returncode == 2
     assert "--scheduler-timeout must be a number of seconds > 0, got '0'" in p.stderr
     for where in ((), ("--scheduler", "local")):  # no effect without a tcp:// scheduler
-        p = _cli("configs/skin.toml", "--scheduler-timeout", "5", *where)
-        assert p.returncode == 2, p.stderr
-        assert p.stderr.startswith("error: --scheduler-timeout = 5 has no effect here")
+        for dry in ((), ("--dry-run",)):  # a dry run used to accept it
+            p = _cli("configs/skin.toml", "--scheduler-timeout", "5", *where, *dry)
+            assert p.returncode == 2, p.stderr
+            assert p.stderr.startswith("error: --scheduler-timeout = 5 has no effect here")
 
 
 @pytest.mark.parametrize("server", ["nothing", "silent"])
@@ -343,3 +344,115 @@ def test_a_client_that_fails_after_the_local_cluster_started_leaves_nothing_runn
         DaskExecutor("local", 1)
     assert started and str(started[0].status) == "Status.closed"
     assert os.environ.get("NUMBA_NUM_THREADS") == before
+
+
+def test_two_local_clusters_leave_this_process_environment_as_it_was():
+    """Two LocalClusters open at once, closed in the order they were opened: their
+    workers get their share of the cores, and this process's NUMBA_NUM_THREADS is not
+    changed while they run nor after (it used to be set while a cluster ran, and the
+    second cluster's close put back the first one's share)."""
+    from sss.executor import DaskExecutor
+
+    cores = os.cpu_count() or 1
+    before = os.environ.get("NUMBA_NUM_THREADS")
+    first = DaskExecutor("local", 1)
+    try:
+        second = DaskExecutor("local", 2)
+        try:
+            assert os.environ.get("NUMBA_NUM_THREADS") == before
+            assert set(first.worker_threads().values()) == {cores}
+            assert set(second.worker_threads().values()) == {max(1, cores // 2)}
+        finally:
+            first.close()
+    finally:
+        second.close()
+    assert os.environ.get("NUMBA_NUM_THREADS") == before
+
+
+def test_a_client_that_fails_to_close_still_closes_the_local_cluster(monkeypatch):
+    """Whether the client fails to start (then also to close) or only to close at the
+    end, the LocalCluster is closed and the first failure is the one raised (a failing
+    close used to leave the cluster running)."""
+    import dask.distributed
+
+    from sss.executor import DaskExecutor
+
+    class Failed(Exception):
+        pass
+
+    started = []
+    real_start = DaskExecutor._start_local
+
+    def start(self, workers):
+        started.append(real_start(self, workers))
+        return started[-1]
+
+    class Client:
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def scheduler_info(self):
+            raise Failed("no info")
+
+        def close(self):
+            raise RuntimeError("no close")
+
+    monkeypatch.setattr(DaskExecutor, "_start_local", start)
+    real_client = dask.distributed.Client
+    monkeypatch.setattr(dask.distributed, "Client", Client)
+    with pytest.raises(Failed, match="no info"):
+        DaskExecutor("local", 1)
+    assert str(started[-1].status) == "Status.closed"
+
+    monkeypatch.setattr(dask.distributed, "Client", real_client)
+    ex = DaskExecutor("local", 1)
+    monkeypatch.setattr(ex.client, "close", Client.close.__get__(ex.client))
+    with pytest.raises(RuntimeError, match="no close"):
+        ex.close()
+    assert str(started[-1].status) == "Status.closed"
+
+
+def test_a_cluster_whose_workers_all_leave_mid_sweep_fails_and_the_rerun_resumes(tmp_path, sweep):
+    """The only worker of a running cluster killed mid-sweep, the scheduler still up: the
+    run says that it waits for a worker, exits 1 after --scheduler-timeout with one line
+    that says what happened and where the cases are (it used to wait forever); a rerun
+    completes them with the numbers of an uninterrupted run."""
+    cfg, ref = sweep
+    out = tmp_path / "left.h5"
+    with _scheduler_only() as cluster:
+        address = cluster.scheduler_address
+        worker = subprocess.Popen(  # one job at a time, on one core: still busy at the kill
+            [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+             "--no-nanny", "--no-dashboard"],
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            env={**os.environ, "NUMBA_NUM_THREADS": "1"},
+        )  # fmt: skip
+        try:
+            p = _popen(str(cfg), "--out", str(out), "--scheduler", address,
+                       "--scheduler-timeout", "2")  # fmt: skip
+            try:
+                _read_until(p, "case 1/")
+                worker.kill()
+                t0 = time.monotonic()
+                _, rest = p.communicate(timeout=60)  # TimeoutExpired, not a hang, if it waits on
+                elapsed = time.monotonic() - t0
+                assert p.returncode == 1, rest
+            finally:
+                p.kill()
+        finally:
+            worker.kill()
+            worker.wait()
+    assert "Traceback" not in rest, rest
+    assert "the cluster has no worker left; waiting up to 2 s for one to join" in rest
+    last = rest.strip().splitlines()[-1]
+    assert last.startswith(
+        f"error: --scheduler {address}: all workers left the cluster and none joined within 2 s"
+    ), rest
+    assert "rerun the same command to resume" in last
+    assert elapsed < 2 + 2 * 1.0 + 10, elapsed  # the wait, two worker counts, slack
+    saved = int(load(out).done.sum())
+    assert 1 <= saved < N_CASES
+    again = _cli(str(cfg), "--out", str(out))
+    assert again.returncode == 0, again.stderr
+    assert f"resuming {out}: {saved} of {N_CASES} case(s) already done" in again.stdout
+    _assert_same_numbers(ref, out)
