@@ -576,6 +576,45 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
+def _as_float(value: int | float) -> float | None:
+    """A TOML number as a float, ``-0.0`` as ``0.0``; None for an integer beyond the float range.
+
+    TOML integers are unbounded in :mod:`tomllib`, and ``float(10**400)`` raises
+    OverflowError. Negative zero is made positive so that ``-0.0`` and ``0.0``, the same
+    value, give the same resolved config (the text compared when a run is resumed).
+    """
+    try:
+        return float(value) + 0.0  # -0.0 + 0.0 == +0.0
+    except OverflowError:
+        return None
+
+
+def _is_finite(value: int | float) -> bool:
+    """Whether a TOML number has a finite float value (an integer may exceed the range)."""
+    x = _as_float(value)
+    return x is not None and math.isfinite(x)
+
+
+def _short_repr(value: Any) -> str:
+    """``repr`` of a TOML value, with integers of more than 24 digits shortened."""
+    if isinstance(value, list):
+        return "[" + ", ".join(_short_repr(v) for v in value) + "]"
+    if isinstance(value, int) and not isinstance(value, bool):
+        return _int_text(value)
+    return repr(value)
+
+
+def _int_text(value: int) -> str:
+    """An integer for messages; one of more than 24 digits by its number of digits."""
+    digits = str(abs(value))
+    if len(digits) <= 24:
+        return str(value)
+    sign = "-" if value < 0 else ""
+    return (
+        f"{sign}{digits[0]}.{digits[1:4]}e+{len(digits) - 1} (an integer of {len(digits)} digits)"
+    )
+
+
 def _is_inf_string(value: Any) -> bool:
     return isinstance(value, str) and value.strip().lower() in ("inf", "+inf", "infinity")
 
@@ -697,9 +736,12 @@ def _coerce(
             if not (math.isfinite(value) and value.is_integer()):
                 problems.add(key, f"must be an integer, got {_describe(value)}", allowed)
                 return _BAD
+            given = _show(value)
             value = int(value)
+        else:
+            given = _int_text(value)
         if not spec.in_range(value):
-            problems.add(key, f"{value} is out of range", allowed)
+            problems.add(key, f"{given} is out of range", allowed)
             return _BAD
         return value
     if kind in ("float", "length"):
@@ -709,7 +751,10 @@ def _coerce(
             extra = ' or "inf"' if kind == "length" else ""
             problems.add(key, f"must be a number{extra}, got {_describe(value)}", allowed)
             return _BAD
-        x = float(value)
+        x = _as_float(value)
+        if x is None:
+            problems.add(key, f"{_int_text(value)} is out of range", allowed)
+            return _BAD
         if math.isnan(x):
             problems.add(key, "must not be nan", allowed)
             return _BAD
@@ -733,14 +778,16 @@ def _coerce(
         ok = True
         for j, v in enumerate(items):
             where = f"{key}[{j}]" if isinstance(value, list) else key
-            if not _is_number(v) or math.isnan(float(v)):
+            x = _as_float(v) if _is_number(v) else math.nan
+            if x is not None and math.isnan(x):
                 problems.add(where, f"must be a number, got {_describe(v)}", allowed)
                 ok = False
-            elif not spec.in_range(float(v)):
-                problems.add(where, f"{_show(v)} degrees is out of range", allowed)
+            elif x is None or not spec.in_range(x):
+                shown = _int_text(v) if x is None else _show(v)
+                problems.add(where, f"{shown} degrees is out of range", allowed)
                 ok = False
             else:
-                out.append(float(v))
+                out.append(x)
         if ok and len(set(out)) != len(out):
             dup = sorted({_fmt(x) for x in out if out.count(x) > 1})
             problems.add(key, f"repeated angle(s) {', '.join(dup)}", allowed)
@@ -782,20 +829,34 @@ def _coerce(
 
 
 def _check_output_path(path: Path, key: str, problems: _Problems) -> Any:
+    """``path`` if it can name a result file, else ``_BAD`` after reporting why.
+
+    A NUL character cannot be in a file name (``os`` raises ValueError on it, when the run
+    probes the directory); a path the system refuses to look up (a name too long,
+    ``ENAMETOOLONG``; a directory without search permission, ``EACCES``) is reported
+    with the system's reason instead of raising OSError here.
+    """
     allowed = _SPECS["output"]["path"].allowed()
+    if "\x00" in str(path):
+        problems.add(key, f"{str(path)!r} contains a NUL character", allowed)
+        return _BAD
     ok = True
-    if path.is_dir():
-        problems.add(key, f"{str(path)!r} is an existing directory", allowed)
-        ok = False
-    elif path.suffix != ".h5":
-        problems.add(key, f"{str(path)!r} does not end in .h5", allowed)
-        ok = False
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                problems.add(key, f"parent {str(parent)!r} is an existing file", allowed)
-                ok = False
-            break
+    try:
+        if path.is_dir():
+            problems.add(key, f"{str(path)!r} is an existing directory", allowed)
+            ok = False
+        elif path.suffix != ".h5":
+            problems.add(key, f"{str(path)!r} does not end in .h5", allowed)
+            ok = False
+        for parent in path.parents:
+            if parent.exists():
+                if not parent.is_dir():
+                    problems.add(key, f"parent {str(parent)!r} is an existing file", allowed)
+                    ok = False
+                break
+    except OSError as exc:
+        problems.add(key, f"{str(path)!r} cannot be looked up: {exc.strerror or exc}", allowed)
+        return _BAD
     return path if ok else _BAD
 
 
@@ -803,9 +864,20 @@ def _table(raw: Mapping[str, Any], section: str, problems: _Problems) -> dict[st
     """``raw[section]`` as a dict ({} when missing); flags a non-table."""
     value = raw.get(section, {})
     if not isinstance(value, dict):
-        problems.add(section, f"must be a table [{section}], got {_describe(value)}")
+        problems.add(
+            section, f"must be a table [{section}], got {_describe(value)}", _table_allowed(section)
+        )
         return {}
     return value
+
+
+def _table_allowed(section: str) -> str:
+    """The allowed form of a section, for the messages about one that is not a table."""
+    if section == _L:
+        return "[[layer]] tables, top first"
+    if section == "sweep":
+        return 'a [sweep] table of "PATH" = [values] entries and mode, channel, zip_with_channel'
+    return f"a [{section}] table of the keys " + ", ".join(_SPECS[section])
 
 
 def _validate_table(section: str, table: Mapping[str, Any], problems: _Problems) -> dict[str, Any]:
@@ -952,12 +1024,13 @@ def _expand_values(name: str, value: Any, problems: _Problems) -> list[Any] | No
             isinstance(args, list)
             and len(args) == 3
             and all(_is_number(a) for a in args)
-            and all(math.isfinite(float(a)) for a in args)
+            and all(_is_finite(a) for a in args[:2])
+            and (isinstance(args[2], int) or math.isfinite(args[2]))  # a count may be huge
         )
         if not ok:
             problems.add(
                 f"{key}.{how}",
-                f"must be [start, stop, count], got {args!r}",
+                f"must be [start, stop, count], got {_short_repr(args)}",
                 "two finite numbers and an integer count >= 1"
                 + (" (start, stop are exponents of 10)" if how == "logspace" else ""),
             )
@@ -972,7 +1045,7 @@ def _expand_values(name: str, value: Any, problems: _Problems) -> list[Any] | No
             )
             return None
         if count > MAX_CASES:  # checked before numpy builds the array
-            problems.add(f"{key}.{how}", f"count {count} is out of range", count_allowed)
+            problems.add(f"{key}.{how}", f"count {_int_text(count)} is out of range", count_allowed)
             return None
         fn = np.linspace if how == "linspace" else np.logspace
         with np.errstate(all="ignore"):  # overflow is reported below, not warned about
@@ -1008,7 +1081,9 @@ def _validate_sweep(raw: Any, n_layers: int, problems: _Problems) -> _Sweep:
     if raw is None:
         return sw
     if not isinstance(raw, dict):
-        problems.add("sweep", f"must be a table [sweep], got {_describe(raw)}")
+        problems.add(
+            "sweep", f"must be a table [sweep], got {_describe(raw)}", _table_allowed("sweep")
+        )
         return sw
     sw.present = True
     specs = _SPECS["sweep"]
@@ -1143,8 +1218,36 @@ def _sweep_axes(sw: _Sweep) -> list[tuple[list[str], list[list[Any]]]]:
 # Overrides
 
 
+#: Most digits :mod:`tomllib` converts to an integer (``sys.get_int_max_str_digits``; no
+#: limit on Python 3.10 before 3.10.7): a longer integer raises ValueError, not a
+#: TOMLDecodeError.
+_INT_DIGITS = getattr(sys, "get_int_max_str_digits", lambda: 0)()
+
+
+def _long_integer() -> tuple[str, str]:
+    """What is wrong and what is allowed, for an integer over :data:`_INT_DIGITS` digits."""
+    return (
+        f"integer of more than {_INT_DIGITS} digits, which cannot be read",
+        f"integers of at most {_INT_DIGITS} digits (every integer key has a far smaller range)",
+    )
+
+
+def _long_integer_line(text: str) -> int | None:
+    """The line of the first integer over :data:`_INT_DIGITS` digits in ``text``, if any."""
+    for m in re.finditer(r"[0-9][0-9_]*", text):
+        if len(m.group().replace("_", "")) > _INT_DIGITS:
+            return text.count("\n", 0, m.start()) + 1
+    return None
+
+
 def _parse_override_value(text: str) -> Any:
-    """A ``--set`` value as a TOML value; a bare string if it does not parse."""
+    """A ``--set`` value as a TOML value; a bare string if it does not parse.
+
+    Raises
+    ------
+    ValueError
+        For an integer of more than :data:`_INT_DIGITS` digits (not a TOMLDecodeError).
+    """
     try:
         parsed = tomllib.loads(f"v = {text}")
     except tomllib.TOMLDecodeError:
@@ -1168,7 +1271,7 @@ def _override_parts(name: str) -> list[str]:
     """
     try:
         node: Any = tomllib.loads(f"{name} = 0")
-    except tomllib.TOMLDecodeError:
+    except ValueError:  # a TOMLDecodeError (or an integer over the digit limit)
         return name.split(".")
     parts: list[str] = []
     while isinstance(node, dict) and len(node) == 1:
@@ -1197,9 +1300,13 @@ def _apply_overrides(
             continue
         name, _, text = item.partition("=")
         name = name.strip()
-        value = _parse_override_value(text.strip())
-        parts = _override_parts(name)
         where = f"--set {name}"
+        try:
+            value = _parse_override_value(text.strip())
+        except ValueError:  # not a TOMLDecodeError: an integer over the digit limit
+            problems.add(where, *_long_integer())
+            continue
+        parts = _override_parts(name)
         head = parts[0]
         if head in ("simulation", "stack", "output"):
             keys = ", ".join(f"{head}.{k}" for k in _SPECS[head])
@@ -1220,7 +1327,7 @@ def _apply_overrides(
                 continue
             table = raw.setdefault(head, {})
             if not isinstance(table, dict):
-                problems.add(where, f"[{head}] is not a table in the file")
+                problems.add(where, f"[{head}] is not a table in the file", _table_allowed(head))
                 continue
             table[parts[1]] = value
             path = f"{head}.{parts[1]}"
@@ -1255,7 +1362,7 @@ def _apply_overrides(
                 continue
             lay = layers[idx]
             if not isinstance(lay, dict):
-                problems.add(where, f"layer {idx} is not a table")
+                problems.add(where, f"layer {idx} is not a table", _table_allowed(_L))
                 continue
             lay[parts[2]] = value
             path = f"layer.{idx}.{parts[2]}"
@@ -1275,7 +1382,7 @@ def _apply_overrides(
                 problems.overridden.add("sweep")  # the table exists because of --set
             table = raw.setdefault("sweep", {})
             if not isinstance(table, dict):
-                problems.add(where, "[sweep] is not a table in the file")
+                problems.add(where, "[sweep] is not a table in the file", _table_allowed("sweep"))
                 continue
             table[sub] = value
             problems.overridden.add(_sweep_key(sub))
@@ -1356,6 +1463,11 @@ def parse_config(
         raise ConfigError(
             [f"{source}: {key}: TOML syntax error: {msg} (allowed: TOML 1.0, https://toml.io)"]
         ) from None
+    except ValueError:  # not a TOMLDecodeError: an integer over the digit limit
+        line = _long_integer_line(text)
+        what, allowed = _long_integer()
+        key = f"line {line}" if line else "TOML"
+        raise ConfigError([f"{source}: {key}: {what} (allowed: {allowed})"]) from None
     applied = _apply_overrides(raw, overrides, problems)
     return _build_plan(raw, source, problems, applied)
 
@@ -1412,6 +1524,7 @@ def _build_plan(
             problems.add(
                 key,
                 f"is swept in [sweep]; change the sweep with --set sweep.{path}=[...] instead",
+                f"--set of a key that is not swept, or --set sweep.{path}=[...]",
             )
 
     layer_specs = _SPECS[_L]
@@ -1420,7 +1533,7 @@ def _build_plan(
     for i, lay in enumerate(layers_raw):
         where = f"layer.{i}"
         if not isinstance(lay, dict):
-            problems.add(where, f"must be a table, got {_describe(lay)}")
+            problems.add(where, f"must be a table, got {_describe(lay)}", _table_allowed(_L))
             base_layers.append({})
             continue
         vals: dict[str, Any] = {}
@@ -1494,6 +1607,10 @@ def _build_plan(
         cases = _make_cases(axes, base_layers, stack, problems, bool(axes))
         if sim.get("estimator") == "next-event":
             _check_next_event(cases, problems)
+        if sim.get("method") == "diffusion":
+            _check_diffusion(
+                cases, sim.get("tolerance", _SPECS["simulation"]["tolerance"].default), problems
+            )
 
     if problems.items:
         raise ConfigError(problems.items)
@@ -1586,6 +1703,46 @@ def _check_next_event(cases: Sequence[Case], problems: _Problems) -> None:
         f'"next-event" with {where}{more}: its variance grows like 1 / (1 - |g|)^2',
         f'|g| <= {NEE_MAX_ABS_G} in every layer for "next-event"; "binned" for any g',
     )
+
+
+def _check_diffusion(cases: Sequence[Case], tolerance: float, problems: _Problems) -> None:
+    """A forced ``method = "diffusion"`` needs every case inside the model's range.
+
+    The check is the run's own (:func:`sss.auto.solve`: :func:`sss.diffusion.validity` of
+    the scene :func:`sss.auto.simplify` makes), done here so that a case outside the range
+    is a config error found by ``--dry-run``, not a failure of the run at that case after
+    the cases before it. Imported only for this method (:mod:`sss.diffusion` loads numba).
+    Cases with the same reason are reported together, as in :func:`_make_cases`.
+    """
+    from .auto import simplify
+    from .diffusion import validity
+
+    failures: dict[str, list[Case]] = {}
+    for case in cases:
+        ok, why = validity(simplify(case.stack, tolerance)[0])
+        if not ok:
+            failures.setdefault(why, []).append(case)
+    allowed = (
+        'scenes in the range of the diffusion model (sss.diffusion.validity), or method = "auto" '
+        '(which falls back to Monte Carlo) or "monte-carlo"'
+    )
+    for shown, (why, where) in enumerate(failures.items()):
+        if shown == _MAX_CASE_PROBLEMS:
+            more = len(failures) - shown
+            problems.add(
+                "simulation.method", f"... and {more} more kinds of case outside it", allowed
+            )
+            break
+        if len(cases) == 1 and not where[0].params:
+            which = ""
+        elif len(where) == 1:
+            which = f" in case {where[0].index} ({where[0].label})"
+        else:
+            idx = ", ".join(str(c.index) for c in where[:5]) + (", ..." if len(where) > 5 else "")
+            which = f" in cases {idx} ({len(where)} cases, first: {where[0].label})"
+        problems.add(
+            "simulation.method", f'"diffusion" is outside its range{which}: {why}', allowed
+        )
 
 
 def _make_cases(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 import warnings
 from pathlib import Path
 
@@ -807,6 +808,92 @@ MALFORMED = [
         "infer",
         "read by `run_sim.py infer DATA --prior FILE` (sss.infer), not by `run_sim.py FILE`",
     ),
+    # fuzzing fixes
+    (
+        "float-key-huge-integer",  # was an OverflowError traceback: float(10**400)
+        edit("thickness = 0.1", "thickness = 1" + "0" * 400),
+        "layer.0.thickness",
+        "1.000e+400 (an integer of 401 digits) is out of range (allowed: number in (0, inf]",
+    ),
+    (
+        "g-huge-negative-integer",
+        edit("g = 0.8", "g = -1" + "0" * 400),
+        "layer.0.g",
+        "-1.000e+400 (an integer of 401 digits) is out of range (allowed: number in (-1, 1))",
+    ),
+    (
+        "theta-huge-integer",
+        edit("theta_i = [0.0, 45.0]", "theta_i = [0.0, 1" + "0" * 400 + "]"),
+        "simulation.theta_i[1]",
+        "(an integer of 401 digits) degrees is out of range (allowed: number or non-empty",
+    ),
+    (
+        "sweep-huge-integer",
+        BASE + '[sweep]\n"layer.1.mu_s" = [1.0, 1' + "0" * 400 + "]\n",
+        'sweep."layer.1.mu_s"[1]',
+        "(an integer of 401 digits) is out of range (allowed: number in [0, inf))",
+    ),
+    (
+        "spread-huge-integer",
+        BASE + '[sweep]\n"layer.0.g" = { linspace = [0, 1' + "0" * 400 + ", 3] }\n",
+        'sweep."layer.0.g".linspace',
+        "must be [start, stop, count], got [0, 1.000e+400 (an integer of 401 digits), 3]",
+    ),
+    (
+        "spread-huge-count",
+        BASE + '[sweep]\n"layer.0.g" = { logspace = [0, 0.5, 1' + "0" * 400 + "] }\n",
+        'sweep."layer.0.g".logspace',
+        "count 1.000e+400 (an integer of 401 digits) is out of range (allowed: integer count",
+    ),
+    (
+        "seed-float-huge",  # was shown as the 301 digits of int(1e300)
+        edit("photons = 1000", "photons = 1000\nseed = 1e300"),
+        "simulation.seed",
+        "1e+300 is out of range (allowed: integer in [0, 4611686018427387904])",
+    ),
+    (
+        "output-nul",  # was accepted; the run's probe of the directory raised ValueError
+        BASE + '[output]\npath = "results/a\\u0000b.h5"\n',
+        "output.path",
+        "'results/a\\x00b.h5' contains a NUL character (allowed: file name ending in",
+    ),
+    (
+        "output-name-too-long",  # was an OSError (ENAMETOOLONG) traceback
+        BASE + '[output]\npath = "{tmp}/' + "a" * 300 + '.h5"\n',
+        "output.path",
+        ".h5' cannot be looked up: ",
+    ),
+    (
+        "section-not-a-table",  # the problems of a section that is not a table had no range
+        'simulation = "fast"\n' + BASE[BASE.index("[stack]") :],
+        "simulation",
+        "must be a table [simulation], got string 'fast' (allowed: a [simulation] table of "
+        "the keys method, tolerance,",
+    ),
+    (
+        "section-array-of-tables",
+        BASE.replace("[stack]", "[[stack]]"),
+        "stack",
+        "got an array (allowed: a [stack] table of the keys n_above, n_below, length_unit)",
+    ),
+    (
+        "layer-not-a-table",
+        "layer = [1]\n" + BASE[: BASE.index("[[layer]]")],
+        "layer.0",
+        "must be a table, got integer 1 (allowed: [[layer]] tables, top first)",
+    ),
+    (
+        "sweep-not-a-table",
+        'sweep = ["layer.0.g"]\n' + BASE,
+        "sweep",
+        'got an array (allowed: a [sweep] table of "PATH" = [values] entries',
+    ),
+    (
+        "diffusion-out-of-range",  # was found by the run (exit 1), not by the config check
+        edit("photons = 1000", 'photons = 1000\nmethod = "diffusion"'),
+        "simulation.method",
+        '"diffusion" is outside its range: multi-layer diffusion is not implemented',
+    ),
 ]
 
 
@@ -1015,3 +1102,83 @@ def test_shipped_prior_configs_are_listed_in_reference():
     shipped = sorted(p.relative_to(CONFIGS).as_posix() for p in CONFIGS.glob("*/*.toml"))
     assert shipped == sorted(name for name, _ in SHIPPED_PRIOR_CONFIGS)
     assert "[`infer/albedo_prior.toml`](infer/albedo_prior.toml)" in render_reference()
+
+
+# ---------------------------------------------------------------------------------------------
+# fuzzing fixes: normalization, digit limit, forced diffusion, non-table sections
+
+
+def test_negative_zero_resolves_like_zero(tmp_path):
+    # -0.0 == 0.0, but it was kept and written "-0.0": the resolved text of the same plan
+    # differed, and resuming a run of one spelling with the other was refused
+    sweep = '[sweep]\n"layer.1.g" = [{z}, 0.5]\n'
+    zero = edit("g = 0.8", "g = 0.0") + sweep.format(z="0.0")
+    negative = edit("g = 0.8", "g = -0.0").replace("theta_i = [0.0,", "theta_i = [-0.0,")
+    negative += sweep.format(z="-0.0")
+    a, b = load_text(tmp_path, zero), load_text(tmp_path, negative)
+    assert a.resolved_toml() == b.resolved_toml() and "-0.0" not in b.resolved_toml()
+    assert [c.label for c in a.cases] == [c.label for c in b.cases]
+    c = load_text(tmp_path, zero, overrides=["layer.0.g=-0.0", "layer.0.mu_a=-0.0"])
+    assert "-0.0" not in c.resolved_toml()
+    assert math.copysign(1.0, c.cases[0].stack.layers[0].g) == 1.0
+
+
+@pytest.mark.skipif(
+    not getattr(sys, "get_int_max_str_digits", lambda: 0)(),
+    reason="this Python reads integers of any length",
+)
+def test_integer_over_the_digit_limit_is_a_problem(tmp_path):
+    # tomllib raised a ValueError (not a TOMLDecodeError) from int(): a traceback
+    limit = sys.get_int_max_str_digits()
+    big = "1" + "0" * limit
+    expected = (
+        f"integer of more than {limit} digits, which cannot be read (allowed: integers of at "
+        f"most {limit} digits (every integer key has a far smaller range))"
+    )
+    problems = problems_of(tmp_path, edit("photons = 1000", f"photons = {big}"))
+    assert problems == [f"{tmp_path / 'case.toml'}: line 2: {expected}"]
+    problems = problems_of(tmp_path, BASE, overrides=[f"simulation.photons={big}", "layer.0.g=2"])
+    assert len(problems) == 2, problems
+    assert f": --set simulation.photons: {expected}" in problems[0]
+    assert ": layer.0.g: 2.0 is out of range" in problems[1]
+
+
+def test_forced_diffusion_outside_its_range_is_a_config_error(tmp_path, capsys):
+    from sss.cli import main as run_sim
+
+    text = (
+        '[simulation]\nmethod = "diffusion"\nphotons = 10\n[[layer]]\noptical_depth = "inf"\n'
+        'albedo = 0.99\n[sweep]\n"layer.0.albedo" = [0.99, 0.3, 0.2]\n'
+    )
+    problems = problems_of(tmp_path, text)
+    assert len(problems) == 2, problems  # case 0 is in range
+    assert all(
+        ": simulation.method: " in p and "(allowed: scenes in the range" in p for p in problems
+    )
+    assert "in case 1 (layer.0.albedo=0.3): reduced albedo" in problems[0]
+    assert "in case 2 (layer.0.albedo=0.2): reduced albedo" in problems[1]
+    # found by --dry-run (exit 2), not by the run after case 0 (exit 1)
+    assert run_sim([str(write(tmp_path, text)), "--dry-run"]) == 2
+    assert capsys.readouterr().err.count("error: ") == 2
+    # the same scenes are fine for the other methods, and in range for diffusion
+    assert len(load_text(tmp_path, text.replace('"diffusion"', '"auto"')).cases) == 3
+    assert len(load_text(tmp_path, text.replace("0.3, 0.2", "0.9, 0.8")).cases) == 3
+
+
+def test_override_into_a_non_table_says_what_is_allowed(tmp_path):
+    cases = [
+        ("stack = 3\n" + BASE.replace("[stack]\nn_above = 1.0\n", ""), "stack.n_above=1.2",
+         "--set stack.n_above: [stack] is not a table in the file (allowed: a [stack] table"),
+        ("sweep = 1\n" + BASE, "sweep.layer.0.g=[0.1]",
+         "--set sweep.layer.0.g: [sweep] is not a table in the file (allowed: a [sweep] table"),
+        ("layer = [1]\n" + BASE[: BASE.index("[[layer]]")], "layer.0.g=0.5",
+         "--set layer.0.g: layer 0 is not a table (allowed: [[layer]] tables, top first)"),
+    ]  # fmt: skip
+    for text, override, fragment in cases:
+        problems = problems_of(tmp_path, text, overrides=[override])
+        assert any(fragment in p for p in problems), problems
+        assert all("(allowed: " in p for p in problems), problems
+    with pytest.raises(ConfigError) as info:
+        load_config(CONFIGS / "sweep_albedo_g.toml", overrides=["layer.0.g=0.3"])
+    (problem,) = info.value.problems
+    assert "is swept in [sweep]" in problem and "(allowed: --set of a key that is not" in problem
