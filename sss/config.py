@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from .stack import Layer, Stack
+from .stack import N_MAX, N_MIN, Layer, Stack
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -277,11 +277,11 @@ SCHEMA: tuple[KeySpec, ...] = (
             lo=1, affects_results=False),
     # [stack]
     KeySpec("stack", "n_above", "float", 1.0,
-            "Refractive index of the ambient medium above the stack.", lo=0.0, lo_open=True,
+            "Refractive index of the ambient medium above the stack.", lo=N_MIN, hi=N_MAX,
             sweepable=True),
     KeySpec("stack", "n_below", "float", 1.0,
             "Refractive index of the medium below the last layer (ignored when the last layer "
-            "is semi-infinite).", lo=0.0, lo_open=True, sweepable=True),
+            "is semi-infinite).", lo=N_MIN, hi=N_MAX, sweepable=True),
     KeySpec("stack", "length_unit", "choice", "mm",
             "Unit of `thickness`; `mu_a`, `mu_s` are in 1/unit. A label only: results depend "
             "on optical depths and albedos.", choices=LENGTH_UNITS),
@@ -305,7 +305,7 @@ SCHEMA: tuple[KeySpec, ...] = (
     KeySpec(_L, "g", "float", 0.0, "Henyey-Greenstein asymmetry parameter (0: isotropic).",
             lo=-1.0, hi=1.0, lo_open=True, hi_open=True, sweepable=True),
     KeySpec(_L, "n", "float", 1.0, "Refractive index of the layer.",
-            lo=0.0, lo_open=True, sweepable=True),
+            lo=N_MIN, hi=N_MAX, sweepable=True),
     # [sweep]
     KeySpec("sweep", "mode", "choice", "grid",
             '`"grid"`: Cartesian product of the lists; `"zip"`: the lists are walked '

@@ -26,6 +26,15 @@ __all__ = ["Layer", "Stack"]
 _PHYSICAL = ("thickness", "mu_a", "mu_s")
 _OPTICAL = ("optical_depth", "albedo")
 
+#: Allowed refractive indices of layers and ambient media, ``[N_MIN, N_MAX]``. Every
+#: dielectric's index at optical wavelengths lies far inside; the bound keeps index
+#: ratios within 1e4, where the Fresnel fractions (fourth powers of the ratio) and the
+#: radiance factors ``(n_i / n_k)^2`` of the kernel and the analytic module stay finite
+#: (ratios beyond about 1e77 overflowed them, giving NaN at normal incidence).
+N_MIN = 0.01
+N_MAX = 100.0
+_N_RANGE = f"[{N_MIN:g}, {N_MAX:g}]"
+
 
 def _where(index: int | None) -> str:
     return "layer" if index is None else f"layer {index}"
@@ -67,7 +76,7 @@ class Layer:
     g : float
         Henyey-Greenstein asymmetry parameter in (-1, 1). Default 0 (isotropic).
     n : float
-        Refractive index (> 0, finite). Default 1.
+        Refractive index, in [:data:`N_MIN`, :data:`N_MAX`] = [0.01, 100]. Default 1.
     name : str
         Free label (e.g. ``"epidermis"``).
     index : int, optional
@@ -159,11 +168,11 @@ class Layer:
                 )
             a = ms / mu_t if mu_t > 0.0 else 0.0
         gg = _check_number("g", g, index, "(-1, 1)")
-        nn = _check_number("n", n, index, "(0, inf)")
+        nn = _check_number("n", n, index, _N_RANGE)
         if not -1.0 < gg < 1.0:
             raise ValueError(f"{w}: g = {gg} outside allowed range (-1, 1)")
-        if not 0.0 < nn < math.inf:
-            raise ValueError(f"{w}: n = {nn} outside allowed range (0, inf)")
+        if not N_MIN <= nn <= N_MAX:
+            raise ValueError(f"{w}: n = {nn} outside allowed range {_N_RANGE}")
         for key, val in (
             ("optical_depth", tau),
             ("albedo", a),
@@ -203,9 +212,9 @@ class Stack:
     layers : sequence of Layer or mapping
         Top layer first. Mappings are converted with :meth:`Layer.from_mapping`.
     n_above : float
-        Refractive index of the ambient medium above (> 0). Default 1.
+        Refractive index of the ambient medium above (in [0.01, 100], as a layer's). Default 1.
     n_below : float
-        Refractive index of the medium below the last layer (> 0). Ignored for a
+        Refractive index of the medium below the last layer (in [0.01, 100]). Ignored for a
         semi-infinite last layer. Default 1.
 
     Raises
@@ -244,9 +253,9 @@ class Stack:
             built.append(lay)
         ambient = {}
         for key, val in (("n_above", n_above), ("n_below", n_below)):
-            x = ambient[key] = _real("", key, val, "(0, inf)")
-            if not 0.0 < x < math.inf:
-                raise ValueError(f"{key} = {val} outside allowed range (0, inf)")
+            x = ambient[key] = _real("", key, val, _N_RANGE)
+            if not N_MIN <= x <= N_MAX:
+                raise ValueError(f"{key} = {val} outside allowed range {_N_RANGE}")
         object.__setattr__(self, "layers", tuple(built))
         object.__setattr__(self, "n_above", ambient["n_above"])
         object.__setattr__(self, "n_below", ambient["n_below"])

@@ -153,6 +153,41 @@ def test_out_creates_missing_directories_and_keeps_odd_names(tmp_path):
     assert out.is_file() and load(out).done.all()
 
 
+@pytest.mark.parametrize(
+    ("n_above", "n_coat", "n_base"), [(100.0, 0.01, 100.0), (0.01, 100.0, 0.01), (1.0, 100.0, 0.01)]
+)
+def test_indices_at_the_ends_of_their_range_give_finite_numbers(tmp_path, n_above, n_coat, n_base):
+    """Index ratios up to 1e4 (the ends of the allowed [0.01, 100]) at normal, oblique and
+    grazing incidence: every number in the file is finite and the ledger closes (a ratio
+    past about 1e77 gave NaN at normal incidence; the range stops far inside)."""
+    import h5py
+
+    text = (
+        SMALL.replace("photons = 3000", "photons = 500")
+        .replace("theta_i = [0.0, 50.0]", "theta_i = [0.0, 50.0, 89.9]")
+        .replace("n_above = 1.0", f"n_above = {n_above}")
+        .replace("n = 1.5", f"n = {n_coat}")
+        .replace("n = 1.4", f"n = {n_base}")
+    )
+    cfg = _write(tmp_path, text)
+    out = tmp_path / "ends.h5"
+    assert main([str(cfg), "--out", str(out), "--quiet"]) == 0
+    bad = []
+
+    def check(name, obj):
+        if name in ("mu_a", "mu_s", "thickness"):  # NaN: the layers give optical_depth, albedo
+            return
+        if isinstance(obj, h5py.Dataset) and obj.dtype.kind == "f":
+            if not np.all(np.isfinite(obj[()])):
+                bad.append(name)
+
+    with h5py.File(out, "r") as f:
+        f.visititems(check)
+        closure = f["ledger_closure"][()]
+    assert bad == []
+    np.testing.assert_allclose(closure, 0.0, atol=1e-12)
+
+
 def test_out_directory_that_cannot_be_created_exits_2(tmp_path, monkeypatch, capsys):
     cfg = _write(tmp_path, SMALL)
 

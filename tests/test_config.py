@@ -559,7 +559,7 @@ MALFORMED = [
         "n-above",
         edit("n_above = 1.0", "n_above = 0"),
         "stack.n_above",
-        "(allowed: number in (0, inf))",
+        "(allowed: number in [0.01, 100])",
     ),
     (
         "length-unit",

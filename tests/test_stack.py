@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
 
-from sss.stack import Layer, Stack
+from sss.stack import N_MAX, N_MIN, Layer, Stack
 
 INF, NAN = math.inf, math.nan
 PHYS = {"thickness": 0.02, "mu_a": 10.0, "mu_s": 90.0}
@@ -35,11 +36,13 @@ BAD_LAYER = [
     ({**PHYS, "thickness": 0.0}, r"layer 1: thickness = 0\.0 outside allowed range \(0, inf\]"),
     ({**PHYS, "thickness": -1.0}, r"layer 1: thickness = -1\.0 outside allowed range \(0, inf\]"),
     ({**PHYS, "thickness": NAN}, r"layer 1: thickness = nan outside allowed range \(0, inf\]"),
-    # n in (0, inf)
-    ({**PHYS, "n": 0.0}, r"layer 1: n = 0\.0 outside allowed range \(0, inf\)"),
-    ({**PHYS, "n": -1.5}, r"layer 1: n = -1\.5 outside allowed range \(0, inf\)"),
-    ({**PHYS, "n": INF}, r"layer 1: n = inf outside allowed range \(0, inf\)"),
-    ({**PHYS, "n": NAN}, r"layer 1: n = nan outside allowed range \(0, inf\)"),
+    # n in [0.01, 100]
+    ({**PHYS, "n": 0.0}, r"layer 1: n = 0\.0 outside allowed range \[0\.01, 100\]"),
+    ({**PHYS, "n": -1.5}, r"layer 1: n = -1\.5 outside allowed range \[0\.01, 100\]"),
+    ({**PHYS, "n": INF}, r"layer 1: n = inf outside allowed range \[0\.01, 100\]"),
+    ({**PHYS, "n": NAN}, r"layer 1: n = nan outside allowed range \[0\.01, 100\]"),
+    ({**PHYS, "n": 1e-160}, r"layer 1: n = 1e-160 outside allowed range \[0\.01, 100\]"),
+    ({**PHYS, "n": 100.5}, r"layer 1: n = 100\.5 outside allowed range \[0\.01, 100\]"),
     # albedo in [0, 1], optical_depth in [0, inf]
     ({**OPT, "albedo": -0.1}, r"layer 1: albedo = -0\.1 outside allowed range \[0, 1\]"),
     ({**OPT, "albedo": 1.1}, r"layer 1: albedo = 1\.1 outside allowed range \[0, 1\]"),
@@ -56,8 +59,8 @@ BAD_LAYER = [
     ({**PHYS, "mu_a": "ten"}, r"layer 1: mu_a must be a number in allowed range \[0, inf\)"),
     ({**PHYS, "thickness": "thin"}, r"layer 1: thickness must be a number .*\(0, inf\]"),
     ({**PHYS, "g": "forward"}, r"layer 1: g must be a number in allowed range \(-1, 1\)"),
-    ({**PHYS, "n": "glass"}, r"layer 1: n must be a number in allowed range \(0, inf\)"),
-    ({**PHYS, "n": None}, r"layer 1: n must be a number in allowed range \(0, inf\), got None"),
+    ({**PHYS, "n": "glass"}, r"layer 1: n must be a number in allowed range \[0\.01, 100\]"),
+    ({**PHYS, "n": None}, r"layer 1: n must be a number in allowed range \[0\.01, 100\], got None"),
     ({**OPT, "albedo": "high"}, r"layer 1: albedo must be a number in allowed range \[0, 1\]"),
     ({**OPT, "optical_depth": "2x"}, r"layer 1: optical_depth must be a number .*\[0, inf\]"),
     # numbers written as strings, and booleans, are not taken as numbers
@@ -65,7 +68,7 @@ BAD_LAYER = [
     ({**OPT, "optical_depth": "inf"}, r"layer 1: optical_depth must be a number .*got 'inf'"),
     ({**PHYS, "thickness": True}, r"layer 1: thickness must be a number .*\(0, inf\], got True"),
     ({**OPT, "albedo": False}, r"layer 1: albedo must be a number .*\[0, 1\], got False"),
-    ({**PHYS, "n": np.True_}, r"layer 1: n must be a number in allowed range \(0, inf\)"),
+    ({**PHYS, "n": np.True_}, r"layer 1: n must be a number in allowed range \[0\.01, 100\]"),
     # finite coefficients whose sum or optical depth overflows a float
     (
         {**PHYS, "mu_a": 1e308, "mu_s": 1e308},
@@ -179,17 +182,27 @@ def test_layer_entries_must_be_layers_or_mappings():
 
 
 @pytest.mark.parametrize("key", ["n_above", "n_below"])
-@pytest.mark.parametrize("value", [0.0, -1.0, INF, NAN], ids=str)
+@pytest.mark.parametrize("value", [0.0, -1.0, INF, NAN, 1e160, 0.005], ids=str)
 def test_ambient_index_out_of_range(key, value):
-    with pytest.raises(ValueError, match=rf"^{key} = {value} outside allowed range \(0, inf\)"):
+    with pytest.raises(
+        ValueError, match=rf"^{key} = {re.escape(str(value))} outside allowed range \[0\.01, 100\]"
+    ):
         Stack([PHYS], **{key: value})
 
 
 @pytest.mark.parametrize("key", ["n_above", "n_below"])
 @pytest.mark.parametrize("value", ["air", "1.5", None, [1.0], True, np.bool_(True)], ids=repr)
 def test_ambient_index_not_a_number(key, value):
-    with pytest.raises(ValueError, match=rf"^{key} must be a number in allowed range \(0, inf\)"):
+    with pytest.raises(
+        ValueError, match=rf"^{key} must be a number in allowed range \[0\.01, 100\]"
+    ):
         Stack([PHYS], **{key: value})
+
+
+def test_indices_at_the_ends_of_the_range_are_accepted():
+    for n in (N_MIN, N_MAX):
+        stack = Stack([Layer(optical_depth=1.0, albedo=0.5, n=n)], n_above=n, n_below=n)
+        assert stack.layers[0].n == stack.n_above == stack.n_below == n
 
 
 # --- positive tests -------------------------------------------------------------------------
@@ -222,7 +235,7 @@ def test_optical_parameters_kept_and_physical_left_empty():
     ],
 )
 def test_edges_of_the_allowed_ranges(kwargs, tau, albedo):
-    lay = Layer(**kwargs, g=-0.999999, n=1e-3)
+    lay = Layer(**kwargs, g=-0.999999, n=N_MIN)
     assert lay.optical_depth == tau
     assert lay.albedo == albedo
     assert lay.semi_infinite == math.isinf(tau)
