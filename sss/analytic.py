@@ -924,6 +924,85 @@ def _grazing_breakpoints(
     return tuple(sorted(out))
 
 
+def _exit_breakpoints(
+    reflect: bool, n: NDArray[np.float64], t_edges: NDArray[np.float64]
+) -> tuple[float, ...]:
+    """Breakpoints (degrees) in ``theta_o`` that resolve the refraction on the way out
+    where a layer has nearly the index of the medium the light leaves into.
+
+    The viewer's direction has the outside cosine ``m`` in the exit medium ``n_e``
+    (``n_above`` for the BRDF, ``n_below`` for the BTDF) and, by Snell, the cosine
+    ``c_l`` in medium ``l`` with ``(n_l c_l / n_e)^2 = m^2 - b_l^2``,
+    ``b_l^2 = 1 - (n_l / n_e)^2``. The integrand (the transmittances of the interfaces
+    on the way out, the depth factor, the attenuation, the phase angle) is analytic in
+    ``m`` and in these square roots, so on the viewer's side its only singular points in
+    the complex ``m`` plane are the branch points ``m = +-b_l``: real for a layer less
+    dense than ``n_e`` (``b_l`` is its critical angle), ``+-i |b_l|`` for a denser one,
+    none for ``n_l = n_e`` (``c_l = m``). A Gauss rule on a piece converges at a rate set
+    by the distance of the nearest singular point relative to the piece's width. A
+    branch point at an end of a piece is taken care of by the maps of
+    :func:`_gauss_bins` (the critical angles are breakpoints); one off the piece but
+    close to an end, at a distance ``h`` far below the piece's width, is not. A layer of
+    ``n_l = n_e (1 + eps)`` has ``|b_l| ~ sqrt(2 eps)`` (0.0014 at ``eps = 1e-6``), and
+    its exit transmittance rises from 0 at the horizon to nearly its full value over
+    ``m ~ |b_l|``: with 16 points on 5-degree bins the bin averages at the horizon were
+    off by up to 8e-6 at any ``theta_i``, in the BRDF and in the BTDF (2.6e-5 in the BRDF
+    at 89 deg). Likewise where the integrand starts at a critical angle ``m = b_j``:
+    there the branch point ``-b_j`` of the same layer is ``2 b_j`` away, that of a
+    slightly denser layer (``b_l`` just below ``b_j``) ``b_j - b_l`` away.
+
+    So for each lower end ``e`` of a piece where the integrand starts, the horizon
+    (``e = 0``) and every critical angle (``e = b_j > 0``), ``h`` is the distance from
+    ``e`` to the nearest branch point, other than ``e`` itself, of the media whose
+    direction exists above ``e`` (``b_l^2 <= e^2``). Where ``h`` is below half the
+    widest bin (``span``, in radians; a distance in ``m`` is at most the one in
+    ``theta_o``), pieces are placed at ``m = e + h 3^j`` (``j >= -1``) while
+    ``h 3^j < 2 span``, graded geometrically like :func:`_grazing_breakpoints`: every
+    piece, and the rest of a bin beyond the last point, then has the branch point at
+    least half its own width away (in ``m``), where a 16-point Gauss rule converges as
+    ``rho^-32``, ``rho >= 2 + sqrt(3)``, i.e. to rounding. For the same reason no pieces
+    are needed where ``h >= span / 2``: there are none when all ``|b_l|`` (and, for the
+    layers less dense than ``n_e``, their differences) are at least half the widest
+    bin, e.g. for layers of 1.3 and 1.5 under or over air on bins of up to 10 degrees, so
+    that such tables keep their numbers exactly. ``h`` depends on the indices alone, not
+    on ``theta_i``.
+    """
+    n = np.ascontiguousarray(n, dtype=np.float64)
+    t_edges = np.ascontiguousarray(t_edges, dtype=np.float64)
+    return _exit_pieces(reflect, n.tobytes(), t_edges.tobytes())
+
+
+@functools.lru_cache(maxsize=1024)
+def _exit_pieces(reflect: bool, n_bytes: bytes, edges_bytes: bytes) -> tuple[float, ...]:
+    """:func:`_exit_breakpoints` of the indices and edges given as float64 bytes (cached:
+    the cases of a sweep mostly share them)."""
+    n = np.frombuffer(n_bytes)
+    t_edges = np.frombuffer(edges_bytes)
+    n_e = float(n[0] if reflect else n[-1])
+    span = float(np.radians(np.max(np.diff(t_edges))))
+    # b_l^2 = 1 - (n_l/n_e)^2 as a product: no cancellation for a nearly matched layer
+    b2 = [(n_e - nk) * (n_e + nk) / (n_e * n_e) for nk in n[1:-1] if nk != n_e]
+    out: set[float] = set()
+    for e in [0.0] + [float(np.sqrt(x)) for x in b2 if x > 0.0]:
+        dists = []
+        for x in b2:
+            b = float(np.sqrt(abs(x)))
+            if x < 0.0:
+                dists.append(float(np.hypot(e, b)))  # +-i b, a denser layer
+            elif b < e:
+                dists.append(e - b)  # the critical angle of a layer that exists above e
+            elif b == e:
+                dists.append(2.0 * e)  # -e, the other branch point of e's own layer
+        h = min(dists, default=np.inf)
+        if not 0.0 < h < 0.5 * span:
+            continue
+        offset = h / _GRAZING_RATIO
+        while offset < 2.0 * span and e + offset < 1.0:
+            out.add(float(np.degrees(np.arccos(e + offset))))
+            offset *= _GRAZING_RATIO
+    return tuple(sorted(out))
+
+
 def _peak_breakpoints(
     reflect: bool,
     sin_i: float,
@@ -1088,7 +1167,9 @@ def single_scatter_brdf_table(
     where the table sees it (backscattering; forward scattering at grazing incidence; in
     ``theta_o`` and ``phi``, :func:`_peak_breakpoints`), and, at grazing incidence on a
     layer index-matched to the medium above, into pieces graded toward the horizon
-    (:func:`_grazing_breakpoints`). The result is
+    (:func:`_grazing_breakpoints`), and, where a layer's index is within a few percent of
+    ``n_above``, into pieces graded toward the horizon or the critical angle next to which
+    its refraction on the way out changes (:func:`_exit_breakpoints`). The result is
     :func:`bin_average` of :func:`single_scatter_brdf` with these breakpoints (same nodes
     and weights), evaluated by a numba kernel that computes the
     light's internal directions once, the viewer's once per ``theta_o`` node and only the
@@ -1123,8 +1204,10 @@ def single_scatter_btdf_table(
     """Bin averages of :func:`single_scatter_btdf` over a (theta_o, phi) table, in 1/sr.
 
     The ``theta_o`` intervals are split at the critical angles ``arcsin(n_k / n_below)``
-    of the layers with ``n_k < n_below`` and, for layers with ``g >= PEAK_G``, into pieces
-    graded toward the forward peak around the unscattered beam (:func:`_peak_breakpoints`).
+    of the layers with ``n_k < n_below``, for layers with ``g >= PEAK_G`` into pieces
+    graded toward the forward peak around the unscattered beam (:func:`_peak_breakpoints`),
+    and, where a layer's index is within a few percent of ``n_below``, into pieces graded
+    toward the horizon or a critical angle (:func:`_exit_breakpoints`).
     Zeros for a semi-infinite stack. Evaluated as :func:`single_scatter_brdf_table` is.
 
     Parameters
@@ -1210,9 +1293,11 @@ def _tables(
     """Bin averages of the single-scatter BRDF (side 1) and/or BTDF (side 0) of stacks.
 
     The same quadrature as :func:`bin_average` of the point functions, with the
-    ``theta_o`` intervals split at the critical angles of the exit side (and both axes
-    at the graded pieces of a phase-function peak, per incident angle); the tables that
-    share a rule run in one parallel call of :func:`_tables_many`. Returns
+    ``theta_o`` intervals split at the critical angles of the exit side and at the exit
+    pieces of nearly matched layers (:func:`_exit_breakpoints`), and, per incident
+    angle, at the pieces of grazing incidence (:func:`_grazing_breakpoints`) and both
+    axes at the graded pieces of a phase-function peak; the tables that share a rule
+    run in one parallel call of :func:`_tables_many`. Returns
     ``out[C, 2, T, O, P]`` (the sides not asked for, and the BTDF of a semi-infinite
     stack, are zeros).
     """
@@ -1226,7 +1311,7 @@ def _tables(
     cos_i, sin_i = _outside_cos_sin(ti)
     out = np.zeros((len(stacks), 2, ti.size, t_edges.size - 1, p_edges.size - 1))
     # the (case, angle, side) tables that share a quadrature rule (the same critical
-    # angles, and the same phase-function peak pieces if any) run together
+    # angles and exit pieces, and the same peak and grazing pieces if any) run together
     groups: dict[tuple, list[tuple[int, int, int]]] = {}
     for c, stack in enumerate(stacks):
         for side in sides:
@@ -1234,6 +1319,7 @@ def _tables(
                 continue
             n_view = n[c, 0] if side == 1 else n[c, -1]
             bps = tuple(_critical_angles(n[c, 1:-1], n_view))
+            bps += _exit_breakpoints(side == 1, n[c], t_edges)
             for t in range(ti.size):
                 peak_t, peak_p = _peak_breakpoints(
                     side == 1, sin_i[t], g[c], n[c], t_edges, p_edges
@@ -1310,11 +1396,24 @@ def chandrasekhar_h(
 
     The equation is solved on ``n_nodes`` quadrature nodes (cached per albedo, see
     ``_h_nodes``) and extended to any ``mu`` by Nystrom interpolation, i.e. by evaluating
-    the right-hand side with the node values. The result satisfies ``H(0) = 1`` and the
-    zeroth-moment identity ``(a/2) int_0^1 H dmu = 1 - sqrt(1 - a)``; its error is about
-    1e-14 for ``n_nodes = 200`` over ``mu`` in [1e-4, 1] and ``a`` in [0, 1], growing near
-    ``mu = 0`` where the kernel ``1 / (mu + mu')`` peaks between the nodes (about 1e-10 at
-    ``mu = 1e-8``, against an independent integral representation).
+    the right-hand side with the node values, in the form
+
+    .. math::
+
+        \\frac{a}{2} \\int_0^1 \\frac{\\mu' H(\\mu')}{\\mu + \\mu'} d\\mu'
+        = \\frac{a}{2} \\Big[1 - \\mu \\ln\\big(1 + \\tfrac{1}{\\mu}\\big)
+        + \\int_0^1 \\frac{\\mu' (H(\\mu') - 1)}{\\mu + \\mu'} d\\mu'\\Big]:
+
+    ``H(0) = 1`` is subtracted and its part integrated exactly, the rest by the rule. For
+    ``mu`` near and below the smallest node (1.3e-9 for 200 nodes) the kernel
+    ``1 / (mu + mu')`` peaks between the nodes; applied to ``H`` itself, the rule made the
+    error ``(a/2) mu`` times its error for ``int_0^1 dmu' / (mu + mu')`` (2 % of that
+    integral at ``mu = 1e-9``, 2e-10 in ``H``), whereas ``H(mu') - 1 = O(mu' ln mu')``
+    all but vanishes under the peak. The result satisfies ``H(0) = 1`` and
+    the zeroth-moment identity ``(a/2) int_0^1 H dmu = 1 - sqrt(1 - a)``; for
+    ``n_nodes = 200`` it agrees with a 30-digit evaluation of Chandrasekhar's integral
+    representation to 2e-15 (relative) for every ``mu`` in [0, 1] (1e-16 to 1) and ``a``
+    in [0, 1].
 
     Parameters
     ----------
@@ -1341,11 +1440,21 @@ def chandrasekhar_h(
 
 
 def _h_terms(m: NDArray[np.float64], a: float, n_nodes: int = 200) -> tuple[float, np.ndarray]:
-    """The two terms of ``1 / H(m) = s + q``: ``s = sqrt(1 - a)`` and the Nystrom
-    evaluation ``q = (a/2) sum_j w_j mu_j H_j / (m + mu_j)`` (see :func:`chandrasekhar_h`)."""
+    """The two terms of ``1 / H(m) = s + q``: ``s = sqrt(1 - a)`` and the integral term
+    ``q = (a/2) int_0^1 mu H(mu) / (m + mu) dmu``, evaluated as
+
+    .. math::
+
+        q = \\frac{a}{2} \\Big[1 - m \\ln\\big(1 + \\tfrac{1}{m}\\big)
+            + \\sum_j w_j \\frac{\\mu_j (H_j - 1)}{m + \\mu_j}\\Big],
+
+    i.e. ``H(0) = 1`` subtracted and its part integrated exactly (see
+    :func:`chandrasekhar_h`)."""
     nodes, weights, h = _h_nodes(a, n_nodes)
-    integral = np.sum((weights * nodes * h) / (m[..., None] + nodes), axis=-1)
-    return float(np.sqrt(1.0 - a)), 0.5 * a * integral
+    rest = np.sum((weights * nodes * (h - 1.0)) / (m[..., None] + nodes), axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):  # m ln(1 + 1/m) -> 0 at m = 0
+        m_log = np.where(m > 0.0, m * (np.log1p(m) - np.log(m)), 0.0)
+    return float(np.sqrt(1.0 - a)), 0.5 * a * ((1.0 - m_log) + rest)
 
 
 def chandrasekhar_brdf(

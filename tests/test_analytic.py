@@ -7,6 +7,7 @@ integral representation of H, and a linear system for the unscattered fluxes).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -757,18 +758,20 @@ def test_tables_equal_previous_numpy_implementation(stack):
     te = np.array([0.0, 12.0, 40.0, 53.0, 67.38013505195957, 80.0, 90.0])  # 2nd last: a crit.
     pe = np.array([0.0, 5.0, 90.0, 140.0, 180.0])
     ti = [0.0, 30.0, 75.0, 90.0]
-    for table, point, n_ext in (
-        (an.single_scatter_brdf_table, old_brdf, stack.n_above),
-        (an.single_scatter_btdf_table, old_btdf, stack.n_below),
+    for table, point, n_ext, reflect in (
+        (an.single_scatter_brdf_table, old_brdf, stack.n_above, True),
+        (an.single_scatter_btdf_table, old_btdf, stack.n_below, False),
     ):
         got = table(stack, ti, te, pe, n_quad=8)
+        # the same rule: these coarse bins also get the exit pieces of a few stacks
+        exit_pieces = an._exit_breakpoints(reflect, stack.arrays()[3], te)
         expected = old_bin_average(
             lambda a, b, c, p=point: p(stack, a, b, c),
             ti,
             te,
             pe,
             8,
-            old_critical_angles(stack, n_ext),
+            old_critical_angles(stack, n_ext) + list(exit_pieces),
         )
         assert got.shape == (4, 6, 4)
         scale = max(np.max(np.abs(expected)), 1e-300)
@@ -884,6 +887,50 @@ def test_h_matches_exact_integral_representation(a):
     h = an.chandrasekhar_h(mus, a)
     expected = np.array([h_exact(m, a) for m in mus])
     np.testing.assert_allclose(h, expected, rtol=1e-11, atol=0)
+
+
+def h_mpmath(mu: float, a: float):
+    """Chandrasekhar's integral representation (as h_exact) in 25-digit arithmetic, with
+    phi = pi/2 - t on [pi/4, pi/2] split at phi = mu 10^k (the peak of width mu at
+    phi = 0) and 1 - t cot t by its Taylor series for small t (so a = 1 keeps its digits)."""
+    import mpmath as mp
+
+    with mp.workdps(25):
+        mu, a = mp.mpf(mu), mp.mpf(a)
+        if mu == 0:
+            return mp.mpf(1)
+
+        def log_term(t):  # ln(1 - a t cot t) = ln((1 - a) + a (1 - t cot t))
+            if t < mp.mpf("0.01"):  # 1 - t cot t = t^2/3 + t^4/45 + 2 t^6/945 + ...
+                x = t * t
+                series = x * (1 / mp.mpf(3) + x * (1 / mp.mpf(45) + x * (2 / mp.mpf(945)
+                              + x * (1 / mp.mpf(4725) + x * 2 / mp.mpf(93555)))))  # fmt: skip
+                return mp.log((1 - a) + a * series)
+            return mp.log(1 - a * t * mp.cot(t))
+
+        def over_t(t):
+            return log_term(t) / (mp.cos(t) ** 2 + mu**2 * mp.sin(t) ** 2)
+
+        def over_phi(p):
+            return log_term(mp.pi / 2 - p) / (mp.sin(p) ** 2 + mu**2 * mp.cos(p) ** 2)
+
+        cuts = [mp.mpf(0)] + [mu * 10**k for k in range(-1, 20) if mu * 10**k < mp.pi / 4]
+        val = mp.quad(over_t, [0, mp.pi / 4]) + mp.quad(over_phi, cuts + [mp.pi / 4])
+        return mp.exp(-mu / mp.pi * val)
+
+
+@pytest.mark.parametrize("a", [0.2, 0.9, 1.0])
+def test_h_to_rounding_down_to_mu_zero(a):
+    """Against the 25-digit reference, H has its full precision for every mu in [0, 1]:
+    the Nystrom evaluation of the integral term on H(mu') - 1 (H(0) = 1 integrated
+    exactly). Evaluated on H itself it was 2e-10 off at mu = 1e-9 (just below the
+    smallest of the 200 nodes, 1.3e-9), where the kernel 1 / (mu + mu') peaks between
+    the nodes. 1e-14 leaves a few times the measured 2e-15 for rounding in the sum over
+    the nodes and in 1 / (s + q)."""
+    mus = [0.0, 1e-16, 1e-12, 1e-10, 1e-9, 1e-8, 1e-6, 1e-3, 0.3, 1.0]
+    h = an.chandrasekhar_h(np.array(mus), a)
+    expected = np.array([float(h_mpmath(m, a)) for m in mus])
+    np.testing.assert_allclose(h, expected, rtol=1e-14, atol=0)
 
 
 @pytest.mark.parametrize("a", [0.0, 0.3, 0.9, 0.999, 1.0])
@@ -1174,5 +1221,108 @@ def test_tables_resolve_the_horizon_at_grazing_incidence_on_an_index_matched_lay
         exact = integral / (0.5 * m_lo**2)
         assert table[-1, b] == pytest.approx(exact, rel=1e-10)
     monkeypatch.setattr(an, "_grazing_breakpoints", lambda *args: ())
+    monkeypatch.setattr(an, "_exit_breakpoints", lambda *args: ())  # (n = 1 + 1e-6 has some)
     plain = an.single_scatter_brdf_table(stack, [theta_i], to, ph)[0]
     assert np.max(np.abs(plain[-1] / table[-1] - 1.0)) > 5e-6
+
+
+def quad_bin_average(func, theta_i, t_edges, p_edges, points):
+    """Bin average of ``func(theta_i, theta_o, phi)`` over ``[t0, t1] x [p0, p1]``, weighted
+    by ``cos dw``: adaptive quadrature (scipy) in ``m = cos theta_o`` with the given break
+    points (in ``m``), 64 Gauss points in ``phi`` (where the integrands here are smooth)."""
+    (t0, t1), (p0, p1) = t_edges, p_edges
+    m_lo, m_hi = math.cos(math.radians(t1)), math.cos(math.radians(t0))
+    x, w = np.polynomial.legendre.leggauss(64)
+    phis = p0 + (p1 - p0) * 0.5 * (x + 1.0)
+
+    def over_phi(m):
+        f = func(theta_i, math.degrees(math.acos(min(m, 1.0))), phis)
+        return m * float(np.dot(w, f)) * 0.5
+
+    inside = sorted({p for p in points if m_lo < p < m_hi}) or None
+    integral, _ = quad(over_phi, m_lo, m_hi, points=inside, epsabs=0.0, epsrel=1e-13, limit=400)
+    return integral / (0.5 * (m_hi**2 - m_lo**2))
+
+
+def exit_scales(stack, n_ext):
+    """Break points in ``m`` for :func:`quad_bin_average`: every critical angle, and the
+    graded scales ``3^k |b|`` of each layer's branch points ``|b| = |1 - (n/n_ext)^2|^(1/2)``
+    and their distances to the critical angles (written out again, not sss's)."""
+    b2 = [1.0 - (lay.n / n_ext) ** 2 for lay in stack.layers]
+    crit = [math.sqrt(x) for x in b2 if x > 0.0]
+    scales = [math.sqrt(abs(x)) for x in b2 if x != 0.0]
+    scales += [abs(c - math.sqrt(x)) for c in crit for x in b2 if 0.0 < x and c != math.sqrt(x)]
+    out = set(crit)
+    for c in [0.0] + crit:
+        out.update(c + s * 3.0**k for s in scales for k in range(-2, 14))
+    return sorted(out)
+
+
+def _layer(n, g=0.5):
+    return Layer(optical_depth=1.0, albedo=0.9, g=g, n=n)
+
+
+N_MID = 1.3 / math.sin(math.radians(52.5))  # puts the critical angle of n = 1.3 mid-bin
+
+
+@pytest.mark.parametrize(
+    "side,stack,theta_i,bins",
+    [
+        ("brdf", Stack([_layer(1.0 + 1e-6)]), [0.0, 45.0, 89.0], (16, 17)),  # under air
+        ("brdf", Stack([_layer(1.0 + 1e-6, g=0.0)]), [60.0], (16, 17)),
+        ("brdf", Stack([_layer(1.0 + 1e-4)]), [0.0, 89.0], (15, 16, 17)),
+        ("btdf", Stack([_layer(1.0 + 1e-6)]), [0.0, 45.0], (16, 17)),  # over air
+        ("brdf", Stack([_layer(1.3), _layer(1.0 + 1e-6)]), [30.0], (17,)),  # under 1.3
+        ("btdf", Stack([_layer(1.0 + 1e-6), _layer(1.3)]), [30.0], (17,)),
+        ("brdf", Stack([_layer(1.0 - 1e-6)]), [0.0], (16, 17)),  # slightly less dense
+        # slightly denser than the layer below it, which has a critical angle (52.5 deg)
+        ("brdf", Stack([_layer(1.3 + 1e-6), _layer(1.3)], n_above=N_MID), [0.0], (9, 10)),
+        ("btdf", Stack([_layer(1.3), _layer(1.3 + 1e-6)], n_below=N_MID), [0.0], (9, 10)),
+    ],
+)
+def test_tables_resolve_the_exit_through_a_nearly_matched_interface(
+    monkeypatch, side, stack, theta_i, bins
+):
+    """A layer of index n_e (1 + eps) under (BRDF) or over (BTDF) the exit medium n_e has
+    the inside cosine c^2 = 2 eps + m^2 at the outside cosine m: the exit transmittance
+    (and the cosine itself) change over m ~ sqrt(2 eps) = 0.0014 at eps = 1e-6, far below
+    the first Gauss node of a 5-degree bin at the horizon, at every theta_i; likewise next
+    to a critical angle (a layer slightly denser than one with a critical angle, or
+    slightly less dense than n_e). The default tables equal an independent adaptive
+    quadrature of the point function over the bins (quad_bin_average, asked for 1e-13
+    relative) to 1e-12: that leaves room for rounding in the sums of a few thousand
+    terms and in quad's own estimate, and is far below the errors of the rule without
+    the exit pieces (7.5e-6 at eps = 1e-6, 1.6e-10 at 1e-4, 3e-11 for 1 - 1e-6, 6e-8 next
+    to the critical angle; asserted below, so this check has teeth)."""
+    to, ph = np.linspace(0.0, 90.0, 19), np.linspace(0.0, 180.0, 19)
+    table = getattr(an, f"single_scatter_{side}_table")
+    point = getattr(an, f"single_scatter_{side}")
+    points = exit_scales(stack, stack.n_above if side == "brdf" else stack.n_below)
+    keys = [(t, b, p) for t in range(len(theta_i)) for b in bins for p in (0, 17)]
+    func = functools.partial(point, stack)
+    exact = {
+        (t, b, p): quad_bin_average(func, theta_i[t], to[b : b + 2], ph[p : p + 2], points)
+        for t, b, p in keys
+    }
+    got = table(stack, theta_i, to, ph)
+    for key in keys:
+        assert got[key] == pytest.approx(exact[key], rel=1e-12, abs=0.0)
+    monkeypatch.setattr(an, "_exit_breakpoints", lambda *args: ())
+    plain = table(stack, theta_i, to, ph)
+    assert max(abs(plain[key] / exact[key] - 1.0) for key in keys) > 1e-11
+
+
+def test_no_exit_pieces_where_every_index_differs_from_the_exit_medium():
+    """Ordinary stacks keep their rule (and so their numbers) bit for bit: no exit pieces
+    for n = 1.3, 1.5 or 1.3 over 1.5 under or over air on 1- to 10-degree bins, nor for an
+    index equal to the exit medium's (there c = m exactly)."""
+    for edges in (np.linspace(0, 90, 91), np.linspace(0, 90, 19), np.linspace(0, 90, 10)):
+        for n in ([1.3], [1.5], [1.3, 1.5], [1.0], [1.0, 1.5]):
+            ns = np.array([1.0, *n, 1.0])
+            assert an._exit_breakpoints(True, ns, edges) == ()
+            assert an._exit_breakpoints(False, ns, edges) == ()
+    # nearly matched: pieces at the horizon, graded as |b| 3^j (j >= -1) from |b| = 0.0014
+    pieces = an._exit_breakpoints(True, np.array([1.0, 1.0 + 1e-6, 1.0]), np.linspace(0, 90, 19))
+    m = np.cos(np.radians(pieces))[::-1]
+    np.testing.assert_allclose(m[1:] / m[:-1], 3.0, rtol=1e-9)
+    assert m[0] == pytest.approx(math.sqrt((1.0 + 1e-6) ** 2 - 1.0) / 3.0, rel=1e-9)
