@@ -73,7 +73,7 @@ import time
 import uuid
 import warnings
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -140,7 +140,7 @@ _COMPRESS_BYTES = 256 << 10
 #: chunk cache, 1 MiB a dataset in HDF5 1.x, 8 MiB in 2.x).
 _CHUNK_BYTES = 512 << 10
 #: Bytes an HDF5 global-heap object takes beyond its data (header and alignment, with
-#: room to spare), and the smallest heap collection (:attr:`_Batch.text_bytes`).
+#: room to spare), and the smallest heap collection (:func:`_text_bytes`).
 _HEAP_ITEM = 32
 _HEAP_COLLECTION = 4096
 #: Most buffers of one ``os.writev`` here (0: no writev; the parts are joined first).
@@ -452,14 +452,53 @@ def _disk_fd(f: h5py.File) -> int | None:
     return f.id.get_vfd_handle() if f.driver == "sec2" else None
 
 
-def _span_bytes(ds: h5py.Dataset, first: int, n: int) -> int:
-    """Most bytes that writing rows ``first .. first + n - 1`` of ``ds`` (chunked along
-    case) can add to its file: the uncompressed size of every chunk they fall in."""
-    chunks = ds.chunks or ds.shape
+#: ``byte_offset`` of a chunk that has no disk space yet, in h5py versions that do not
+#: give None for it (HDF5's ``HADDR_UNDEF``).
+_HADDR_UNDEF = 2**64 - 1
+
+
+def _deflate_bound(nbytes: int) -> int:
+    """Most bytes a chunk of ``nbytes`` takes compressed: zlib's ``compressBound`` (HDF5
+    stores a chunk that its deflate filter cannot shrink as it is, in fewer bytes)."""
+    return nbytes + (nbytes >> 12) + (nbytes >> 14) + (nbytes >> 25) + 13
+
+
+def _chunk_ids(per: int, rows: Iterable[tuple[int, int]]) -> set[int]:
+    """Indices of the chunks of ``per`` cases that rows ``(first, n)`` fall in."""
+    ids: set[int] = set()
+    for first, n in rows:
+        ids.update(range(first // per, (first + n - 1) // per + 1))
+    return ids
+
+
+def _chunk_need(ds: h5py.Dataset, rows: Iterable[tuple[int, int]]) -> int:
+    """Most bytes that writing rows ``(first, n)`` of ``ds`` (chunked along case) can add
+    to its file, its chunk cache flushed: the size of each chunk they fall in that has no
+    disk blocks yet; nothing for one that has, which is rewritten in place, unless ``ds``
+    is compressed: its chunks are rewritten with another size (HDF5 moves one that grew
+    to the end of the file), so each counts its deflated size at most. A chunk that
+    several spans fall in counts once. Strings count as their heap references (16 bytes
+    an element; the text is counted apart, :func:`_text_bytes`)."""
+    item = 16 if ds.dtype.kind == "O" else ds.dtype.itemsize
+    chunks = ds.chunks
+    if chunks is None:  # contiguous: one block, given its disk space at the first write
+        return math.prod(ds.shape) * item if ds.id.get_offset() is None else 0
+    size = math.prod(chunks) * item
     per = chunks[0]
-    count = (first + n - 1) // per - first // per + 1
-    item = 16 if ds.dtype.kind == "O" else ds.dtype.itemsize  # a string: a heap reference
-    return count * int(np.prod(chunks, dtype=np.int64)) * item
+    ids = _chunk_ids(per, rows)
+    # shuffle and checksums keep a chunk's size: only these filters change it
+    if ds.compression is not None or ds.scaleoffset is not None:
+        return len(ids) * _deflate_bound(size)
+    info = getattr(ds.id, "get_chunk_info_by_coord", None)  # HDF5 >= 1.10.5
+    if info is None or (len(ids) > 4 and ds.id.get_num_chunks() == 0):
+        return len(ids) * size
+    zeros = (0,) * (len(chunks) - 1)
+    new = 0
+    for c in ids:
+        offset = info((c * per, *zeros)).byte_offset
+        if offset is None or offset == _HADDR_UNDEF:
+            new += 1
+    return new * size
 
 
 def _fsync_file(path: Path) -> None:
@@ -630,16 +669,19 @@ class _Batch:
         return sum(a[:1].nbytes for a in self.cols.values())
 
     @functools.cached_property
-    def text_bytes(self) -> int:
+    def heap_bytes(self) -> int:
         """Most bytes the strings of all rows (``strs``, ``objs``, text parameters) take
-        in an HDF5 file: their UTF-8 text and a global-heap object each, and a heap
-        collection per string variable."""
+        in an HDF5 file's global heap: their UTF-8 text and a heap object each."""
         text = json.dumps([self.strs, self.objs, self.params], default=str).encode("utf-8")
         items = sum(len(v) for v in self.strs.values())
         items += sum(1 + len(o[1]) for v in self.objs.values() for o in v)
         items += sum(len(p) for p in self.params)
-        variables = len(self.strs) + len(self.objs) + len({k for p in self.params for k in p})
-        return len(text) + _HEAP_ITEM * items + _HEAP_COLLECTION * variables
+        return len(text) + _HEAP_ITEM * items
+
+    @functools.cached_property
+    def text_variables(self) -> frozenset[str]:
+        """The string variables and parameters of the rows."""
+        return frozenset((*self.strs, *self.objs, *(k for p in self.params for k in p)))
 
     @functools.cached_property
     def layout(self) -> tuple:
@@ -649,6 +691,17 @@ class _Batch:
             tuple(self.strs),
             tuple(self.objs),
         )
+
+
+def _text_bytes(batches: Iterable[_Batch]) -> int:
+    """Most bytes the strings of the rows of ``batches`` take in an HDF5 file, written
+    together: their :attr:`_Batch.heap_bytes`, and a heap collection per string variable
+    (the unused end of the last collection a variable's strings go to)."""
+    heap, names = 0, set()
+    for b in batches:
+        heap += b.heap_bytes
+        names |= b.text_variables
+    return heap + _HEAP_COLLECTION * len(names)
 
 
 def _layout_of(result: Result) -> tuple:
@@ -2083,8 +2136,9 @@ class ResultWriter:
         self, f: h5py.File, items: list[tuple[int, _Batch, int]], handles: dict, by_path: dict
     ) -> None:
         """Write cases ``(index, record, row)`` into ``f``: runs of consecutive cases of one
-        layout, one slice per variable."""
+        layout, one slice per variable, into disk blocks reserved for all of them first."""
         items.sort(key=lambda item: item[0])
+        runs: list[tuple[int, list[tuple[_Batch, int, int]]]] = []  # (first case, segments)
         segments: list[tuple[_Batch, int, int]] = []  # (record, first row, end row)
         first = n_run = run_bytes = 0
         for index, batch, row in items:
@@ -2093,7 +2147,7 @@ class ResultWriter:
                 if index != first + n_run or (
                     last is not batch and (run_bytes > _RUN_BYTES or last.layout != batch.layout)
                 ):  # a run that spans records is joined in memory: at most ~_RUN_BYTES
-                    self._put_run(f, first, segments, handles, by_path)
+                    runs.append((first, segments))
                     segments = []
             if not segments:
                 first, n_run, run_bytes = index, 0, 0
@@ -2104,7 +2158,61 @@ class ResultWriter:
             n_run += 1
             run_bytes += batch.row_bytes
         if segments:
+            runs.append((first, segments))
+        if not runs:
+            return
+        fd = _disk_fd(f)
+        if fd is not None:
+            self._reserve_runs(f, fd, runs, handles, by_path)
+        for first, segments in runs:
             self._put_run(f, first, segments, handles, by_path)
+
+    def _reserve_runs(
+        self,
+        f: h5py.File,
+        fd: int,
+        runs: list[tuple[int, list[tuple[_Batch, int, int]]]],
+        handles: dict,
+        by_path: dict,
+    ) -> None:
+        """Reserve the disk blocks that writing ``runs`` (see :meth:`_put_run`) into ``f``
+        can add, in one call: the chunks they fall in that have no disk space yet (and
+        the compressed ones they rewrite; :func:`_chunk_need`), those of the swept
+        parameters' variables still to be made, and the strings' heap objects.
+
+        HDF5 keeps written chunks in its cache (8 MiB a dataset) and gives them disk blocks
+        only when it writes them out: flushed first, every earlier write lies in the
+        reservation made for it, the chunks that have disk space are known, and the
+        reservation starts at the file's true end. A chunk that several runs share is
+        counted once: the first gives it its blocks, the others write into them.
+        """
+        spans: dict[str, list[tuple[int, int]]] = {}  # variable -> rows (first, n)
+        new_spans: dict[str, list[tuple[int, int]]] = {}  # parameter of a variable to make
+        batches: dict[int, _Batch] = {}
+        for first, segments in runs:
+            n = sum(r1 - r0 for _, r0, r1 in segments)
+            batch0 = segments[0][0]
+            for name in (*batch0.cols, *batch0.strs, *batch0.objs, "case_done"):
+                self._variable(f, name, handles)  # made now if new
+                spans.setdefault(name, []).append((first, n))
+            for b, r0, r1 in segments:
+                batches[id(b)] = b
+                for path in {path for pm in b.params[r0:r1] for path in pm}:
+                    name = by_path.get(path)
+                    if name is None:
+                        new_spans.setdefault(path, []).append((first, n))
+                    else:
+                        spans.setdefault(name, []).append((first, n))
+        f.flush()
+        need = 0
+        for name, rows in spans.items():
+            need += _chunk_need(handles[name], rows)
+        for path, rows in new_spans.items():  # as _ensure_variable will make them
+            itemsize = 16 if self._param_spec(path).kind == "str" else 8
+            (per,), _ = _chunking(self.n_cases, (), itemsize)
+            need += len(_chunk_ids(per, rows)) * per * itemsize + (2 << 10)
+        need += _text_bytes(batches.values())
+        diskspace.reserve(fd, need, f.filename)
 
     def _finish(self, f: h5py.File, handles: dict, by_path: dict) -> None:
         """The value types of the swept parameters and the file attributes (their disk
@@ -2133,6 +2241,15 @@ class ResultWriter:
             ds = handles[name] = _ensure_variable(f, name, spec, self.n_cases, handles)
         return ds
 
+    def _param_spec(self, path: str) -> _Spec:
+        """The spec of the variable of the swept parameter ``path``."""
+        return _Spec(
+            (),
+            "f8" if _numeric(self._kinds[path]) else "str",
+            _param_units(path, self.length_unit),
+            f"swept parameter {path} (as given in the config)",
+        )
+
     def _put_run(
         self,
         f: h5py.File,
@@ -2151,25 +2268,6 @@ class ResultWriter:
             return [x for b, r0, r1 in segments for x in get(b)[r0:r1]]
 
         targets = [self._variable(f, name, handles) for name in batch0.cols]
-        fd = _disk_fd(f)
-        if fd is not None:
-            # HDF5 keeps written chunks in its cache (8 MiB a dataset) and gives them disk
-            # blocks only when it writes them out: flushed now, every earlier write lies in
-            # the reservation made for it, and this one starts at the file's true end. It
-            # covers every chunk the rows fall in and the strings' heap objects.
-            f.flush()
-            texts = [self._variable(f, name, handles) for name in (*batch0.strs, *batch0.objs)]
-            written = (*targets, *texts, handles["case_done"])
-            need = sum(_span_bytes(ds, first, n) for ds in written)
-            need += sum(b.text_bytes for b in {id(b): b for b, _, _ in segments}.values())
-            paths = {path for b, r0, r1 in segments for pm in b.params[r0:r1] for path in pm}
-            for path in paths:  # swept parameters: their variables, or those to be made
-                name = by_path.get(path)
-                if name is not None:
-                    need += _span_bytes(handles[name], first, n)
-                else:
-                    need += 2 * _CHUNK_BYTES + (2 << 10)  # a new variable: a chunk or two
-            diskspace.reserve(fd, need, f.filename)
         for name, ds in zip(batch0.cols, targets, strict=True):
             if len(segments) == 1:
                 _, r0, r1 = segments[0]
@@ -2192,12 +2290,7 @@ class ResultWriter:
             name = by_path.get(path)
             if name is None:
                 name = _var_name(path, set(handles))
-                spec = _Spec(
-                    (),
-                    "f8" if _numeric(kind) else "str",
-                    _param_units(path, self.length_unit),
-                    f"swept parameter {path} (as given in the config)",
-                )
+                spec = self._param_spec(path)
                 ds = handles[name] = _ensure_variable(f, name, spec, self.n_cases, handles)
                 ds.attrs["path"] = path
                 ds.attrs["value_type"] = kind
