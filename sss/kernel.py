@@ -65,7 +65,9 @@ CHUNK_SIZE = 4096
 #: given seed (part of the result's identity: results files store it, and a file of
 #: another revision is not resumed, so that one file never mixes cases of two walks).
 #: 2: directions near the normal are rotated about themselves (:func:`scatter`).
-KERNEL_REVISION = 2
+#: 3: the Henyey-Greenstein density in its cancellation-free form (next-event tallies;
+#: :func:`sss.phase.hg_density`).
+KERNEL_REVISION = 3
 
 #: Russian roulette: packets below this weight survive with probability 1/ROULETTE_M.
 ROULETTE_THRESHOLD = 1e-4

@@ -64,9 +64,20 @@ def hg_density(cos_t, g):
     -------
     float or numpy.ndarray
         ``(1 - g^2) / (4 pi (1 + g^2 - 2 g cos_t)^(3/2))``.
+
+    Notes
+    -----
+    Evaluated without cancellation: with ``a = |g|`` and ``c = cos_t`` turned toward the
+    peak (``c`` for ``g >= 0``, ``-c`` for ``g < 0``), ``1 + g^2 - 2 g cos_t =
+    (1 - a)^2 + 2 a (1 - c)`` (both terms >= 0, and ``1 - c`` is exact near the peak) and
+    ``1 - g^2 = (1 - a)(1 + a)``. The textbook form loses ``1e-16 / (1 - |g|)^2`` of its
+    value at the peak (1e-10 at ``|g| = 0.999``) and gives inf for ``|g|`` within an ulp
+    of 1, where this one stays finite.
     """
-    t = 1.0 + g * g - 2.0 * g * cos_t
-    return (1.0 - g * g) * _INV_4PI / (t * np.sqrt(t))  # t^1.5 without a pow() call
+    a = np.abs(g)
+    c = cos_t * np.sign(g)
+    t = (1.0 - a) * (1.0 - a) + 2.0 * a * (1.0 - c)
+    return (1.0 - a) * (1.0 + a) * _INV_4PI / (t * np.sqrt(t))  # t^1.5 without a pow()
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})

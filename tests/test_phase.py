@@ -95,6 +95,39 @@ def test_density_isotropic_and_array():
     assert hg_density(1.0, 0.99) == pytest.approx(1.99 / (4 * math.pi * 1e-4), rel=1e-12)
 
 
+@pytest.mark.parametrize("g", [0.5, 0.999, 0.9999, 1.0 - 1e-8, -0.9999, -(1.0 - 1e-8)])
+def test_density_to_rounding_near_the_peak(g):
+    """Against the density in 40-digit arithmetic (the cosines and g are exact binary
+    numbers, so the reference is that of the same inputs), near the peak, on the side and
+    opposite: relative error within a few ulps. The textbook form 1 + g^2 - 2 g cos
+    lost 1e-16 / (1 - |g|)^2 of the value at the peak (1e-8 at |g| = 0.9999)."""
+    import mpmath as mp
+
+    sign = 1.0 if g > 0 else -1.0
+    cos = sign * np.array([1.0, 1.0 - 1e-12, 1.0 - 1e-8, 0.999, 0.5, 0.0, -1.0])
+    got = np.array([hg_density(c, g) for c in cos])
+    with mp.workdps(40):
+        gg = mp.mpf(g)
+        want = np.array(
+            [
+                float((1 - gg**2) / (4 * mp.pi * (1 + gg**2 - 2 * gg * mp.mpf(c)) ** 1.5))
+                for c in cos
+            ]
+        )
+    np.testing.assert_allclose(got, want, rtol=8e-16, atol=0)
+
+
+@pytest.mark.parametrize("g", [1.0 - 2.0**-53, -(1.0 - 2.0**-53)])
+def test_density_finite_within_an_ulp_of_the_limits(g):
+    """|g| one ulp below 1, the largest the config allows: finite everywhere, with the
+    peak value (1 + |g|) / (4 pi (1 - |g|)^2) (it was inf)."""
+    peak = math.copysign(1.0, g)
+    vals = hg_density(np.array([peak, 0.0, -peak]), g)
+    assert np.all(np.isfinite(vals))
+    a = abs(g)
+    assert vals[0] == pytest.approx((1.0 + a) / (4.0 * math.pi * (1.0 - a) ** 2), rel=1e-15)
+
+
 @pytest.mark.parametrize("g", [-0.9, -1e-3, 0.0, 1e-7, 0.5, 0.99])
 def test_cdf_is_the_integral_of_the_density(g):
     mu = np.array([-1.0, -0.5, 0.0, 0.3, 0.9, 0.999, 1.0])
