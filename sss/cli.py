@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import re
 import signal
@@ -62,14 +63,34 @@ class _UsageError(Exception):
     pass
 
 
+def _integer(name: str, text: str, allowed: str) -> int:
+    """An integer option: decimal digits, or a number in float notation whose value is an
+    integer (``1e5``, as the config accepts it); a usage error naming ``name`` else."""
+    t = text.strip()
+    digits = t.lstrip("+-")
+    if digits.isdigit() and len(digits) > 30:  # beyond every range (and int()'s limit)
+        raise argparse.ArgumentTypeError(
+            f"{name} = an integer of {len(digits)} digits outside allowed range {allowed}"
+        )
+    try:
+        return int(t)
+    except ValueError:
+        pass
+    try:
+        x = float(t) if len(t) <= 30 else math.nan
+    except ValueError:
+        x = math.nan
+    if math.isfinite(x) and x.is_integer():
+        return int(x)
+    shown = repr(text) if len(text) <= 30 else f"{text[:20]!r}... ({len(text)} characters)"
+    raise argparse.ArgumentTypeError(
+        f"{name} must be an integer in allowed range {allowed}, got {shown}"
+    )
+
+
 def _positive_int(name: str):
     def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{name} must be an integer >= 1, got {text!r}"
-            ) from None
+        value = _integer(name, text, ">= 1")
         if value < 1:
             raise argparse.ArgumentTypeError(f"{name} = {value} outside allowed range >= 1")
         return value
@@ -90,10 +111,7 @@ def _timeout(text: str) -> float:
 
 
 def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--seed must be an integer, got {text!r}") from None
+    value = _integer("--seed", text, "[0, 2**62]")
     if not 0 <= value <= SEED_MAX:
         raise argparse.ArgumentTypeError(f"--seed = {value} outside allowed range [0, 2**62]")
     return value

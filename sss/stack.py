@@ -156,8 +156,9 @@ class Layer:
                 )
             if math.isinf(d) and mu_t == 0.0:
                 raise ValueError(
-                    f"{w}: a semi-infinite layer needs mu_a + mu_s > 0 "
-                    "(a clear half-space is the medium below: use n_below)"
+                    f"{w}: a semi-infinite layer needs mu_a + mu_s > 0 (allowed: mu_a + "
+                    "mu_s > 0 with thickness = inf; a clear half-space is the medium below: "
+                    "use n_below)"
                 )
             tau = mu_t * d
             if math.isinf(tau) and not math.isinf(d):

@@ -124,7 +124,12 @@ def test_malformed_configs_exit_2_with_message(tmp_path, capsys, name, text, key
     "argv,fragment",
     [
         (["--photons", "0"], "--photons = 0 outside allowed range >= 1"),
-        (["--photons", "many"], "--photons must be an integer >= 1"),
+        (["--photons", "many"], "--photons must be an integer in allowed range >= 1"),
+        (["--photons", "1.25"], "--photons must be an integer in allowed range >= 1, got '1.25'"),
+        (["--photons", "1" * 5000], "--photons = an integer of 5000 digits outside allowed range"),
+        (["--seed", "9" * 5000], "--seed = an integer of 5000 digits outside allowed range [0, 2"),
+        (["--seed", "x" * 5000], "--seed must be an integer in allowed range [0, 2**62], got 'xx"),
+        (["--photons", "1e30"], "simulation.photons"),  # an integer, out of the config's range
         (["--seed", "-3"], "--seed = -3 outside allowed range"),
         (["--workers", "0"], "--workers = 0 outside allowed range >= 1"),
         (["--scheduler", "nowhere"], "allowed 'local' or a scheduler address"),
@@ -142,6 +147,16 @@ def test_bad_arguments_exit_2(tmp_path, argv, fragment):
     assert p.returncode == 2, p.stderr
     assert fragment in p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_integer_options_take_float_notation_of_an_integer():
+    """--photons 1e5 and --seed 7.0 as the config takes them (it reads photons = 1e4);
+    --photons 1e5 used to be refused."""
+    from sss.cli import build_parser
+
+    args = build_parser().parse_args(["x.toml", "--photons", "1.5e3", "--seed", "7.0"])
+    assert (args.photons, args.seed) == (1500, 7)
+    assert isinstance(args.photons, int) and isinstance(args.seed, int)
 
 
 def test_out_creates_missing_directories_and_keeps_odd_names(tmp_path):

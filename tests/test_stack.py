@@ -159,7 +159,10 @@ def test_infinite_layer_not_last(infinite, position):
 def test_semi_infinite_needs_extinction():
     with pytest.raises(ValueError, match=r"layer 1: a semi-infinite layer needs mu_a \+ mu_s > 0"):
         Stack([PHYS, {"thickness": INF, "mu_a": 0.0, "mu_s": 0.0}])
-    with pytest.raises(ValueError, match=r"^layer: a semi-infinite layer needs mu_a \+ mu_s > 0"):
+    with pytest.raises(
+        ValueError,
+        match=r"^layer: a semi-infinite layer needs mu_a \+ mu_s > 0 \(allowed: mu_a \+ mu_s > 0",
+    ):
         Layer(INF, 0.0, 0.0)
 
 
