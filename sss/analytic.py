@@ -881,6 +881,14 @@ _PEAK_RATIO = 3.0
 #: Ratio of the graded pieces' widths in ``cos theta_o`` toward the horizon at grazing
 #: incidence (:func:`_grazing_breakpoints`).
 _GRAZING_RATIO = 3.0
+#: A bin edge with a branch point outside it closer than this fraction of the bin's width
+#: (in ``cos theta_o``) gets pieces in that bin (:func:`_exit_breakpoints`).
+_EDGE_FRACTION = 0.25
+#: A layer gets pieces toward where the viewer's cosine in it vanishes when that cosine
+#: reaches the layer's optical depth within this many widest bins (:func:`_thin_breakpoints`).
+_THIN_SPANS = 10.0
+#: The lowest of those pieces ends where the cosine is the optical depth over this.
+_THIN_FLOOR = 27.0
 
 
 def _grazing_breakpoints(
@@ -928,7 +936,8 @@ def _exit_breakpoints(
     reflect: bool, n: NDArray[np.float64], t_edges: NDArray[np.float64]
 ) -> tuple[float, ...]:
     """Breakpoints (degrees) in ``theta_o`` that resolve the refraction on the way out
-    where a layer has nearly the index of the medium the light leaves into.
+    where a layer has nearly the index of the medium the light leaves into, or where a
+    critical angle lies just past a bin edge.
 
     The viewer's direction has the outside cosine ``m`` in the exit medium ``n_e``
     (``n_above`` for the BRDF, ``n_below`` for the BTDF) and, by Snell, the cosine
@@ -964,8 +973,23 @@ def _exit_breakpoints(
     are needed where ``h >= span / 2``: there are none when all ``|b_l|`` (and, for the
     layers less dense than ``n_e``, their differences) are at least half the widest
     bin, e.g. for layers of 1.3 and 1.5 under or over air on bins of up to 10 degrees, so
-    that such tables keep their numbers exactly. ``h`` depends on the indices alone, not
-    on ``theta_i``.
+    that such tables keep their numbers exactly.
+
+    A bin edge is such a lower end too, for the bin on its normal side: there the branch
+    point ``b_l`` of a critical angle just past the edge (toward the horizon) lies outside
+    the bin, at the distance ``h = e - b_l`` from its end ``e = cos(edge)``, and is no
+    breakpoint of that bin. For ``n_l = 1.3`` under ``n_e = 1.5`` the critical angle is
+    60.07 deg, ``h = 0.0011`` is 1.4 % of the width ``w = cos 55 - cos 60`` of the
+    55-60 deg bin, and the 16-point rule left 9e-7 to 1.2e-6 there (3.4e-7 in a BTDF;
+    ``tau = 1``, ``g = 0.5``). Measured against adaptive quadrature with the critical
+    angle moved away from the edge, that error falls as the branch point recedes: 1e-11
+    at ``h = 0.1 w``, 1e-14 at ``0.2 w``, rounding from ``0.3 w`` on. So an edge gets
+    pieces, at ``m = e + h 3^j`` (``j >= -1``) inside its bin (``h 3^j < w``: every
+    piece, and the rest of the bin, again sees the branch point at least half its width
+    away), only where ``h < _EDGE_FRACTION w`` (0.25); a critical angle farther from
+    every edge leaves the table's numbers as they were. The horizon (edge 90 deg) is
+    the end ``e = 0`` above. ``h`` depends on the indices and edges alone, not on
+    ``theta_i``.
     """
     n = np.ascontiguousarray(n, dtype=np.float64)
     t_edges = np.ascontiguousarray(t_edges, dtype=np.float64)
@@ -982,8 +1006,19 @@ def _exit_pieces(reflect: bool, n_bytes: bytes, edges_bytes: bytes) -> tuple[flo
     span = float(np.radians(np.max(np.diff(t_edges))))
     # b_l^2 = 1 - (n_l/n_e)^2 as a product: no cancellation for a nearly matched layer
     b2 = [(n_e - nk) * (n_e + nk) / (n_e * n_e) for nk in n[1:-1] if nk != n_e]
+    # (lower end e, largest h that gets pieces, extent of the pieces): the horizon and the
+    # critical angles, then each edge below 90 deg as the lower end of the bin above it
+    ends = [(e, 0.5 * span, 2.0 * span) for e in [0.0] + [float(np.sqrt(x)) for x in b2 if x > 0]]
+    m_edges = np.cos(np.radians(t_edges))
+    lows, widths = m_edges[1:], m_edges[:-1] - m_edges[1:]
+    if b2:  # edges with a branch point nearer than their h_max (a lower bound of h below)
+        b = np.sqrt(np.abs(b2))
+        near = np.where(np.array(b2) > 0.0, np.abs(lows[:, None] - b), np.hypot(lows[:, None], b))
+        candidate = (t_edges[1:] < 90.0) & (near.min(axis=1) < _EDGE_FRACTION * widths)
+        for i in np.flatnonzero(candidate):
+            ends.append((float(lows[i]), _EDGE_FRACTION * float(widths[i]), float(widths[i])))
     out: set[float] = set()
-    for e in [0.0] + [float(np.sqrt(x)) for x in b2 if x > 0.0]:
+    for e, h_max, extent in ends:
         dists = []
         for x in b2:
             b = float(np.sqrt(abs(x)))
@@ -994,12 +1029,109 @@ def _exit_pieces(reflect: bool, n_bytes: bytes, edges_bytes: bytes) -> tuple[flo
             elif b == e:
                 dists.append(2.0 * e)  # -e, the other branch point of e's own layer
         h = min(dists, default=np.inf)
-        if not 0.0 < h < 0.5 * span:
+        if not 0.0 < h < h_max:
             continue
         offset = h / _GRAZING_RATIO
-        while offset < 2.0 * span and e + offset < 1.0:
+        while offset < extent and e + offset < 1.0:
             out.add(float(np.degrees(np.arccos(e + offset))))
             offset *= _GRAZING_RATIO
+    return tuple(sorted(out))
+
+
+def _thin_breakpoints(
+    reflect: bool,
+    n: NDArray[np.float64],
+    tau: NDArray[np.float64],
+    t_edges: NDArray[np.float64],
+) -> tuple[float, ...]:
+    """Breakpoints (degrees) in ``theta_o`` that resolve the depth factors and the
+    attenuation of a thin layer where the viewer's cosine in it goes to 0.
+
+    On the way out the viewer's direction crosses layer ``k`` at the cosine ``c_k``, and
+    ``tau_k`` enters the integrand only through ``exp(-tau_k / c_k)``: in the attenuation
+    of the layers above (BRDF) or below (BTDF) the scattering layer, in the bracket
+    ``1 - exp(-tau_k (1/m_i + 1/c_k))`` of the BRDF depth factor and in the
+    ``exp(-tau_k / c_k)`` of the BTDF's (PHYSICS.md section 5). The incident side only
+    brings ``exp(-tau_k / m_i)``, a constant of the table, however small ``m_i``. As a
+    function of ``c_k``, ``exp(-tau_k / c_k)`` has an essential singularity at
+    ``c_k = 0`` and turns over where ``c_k ~ tau_k``: with ``1 - exp(-tau/c) ~ tau/c``
+    the depth factors fall like ``1/c_k`` down to ``c_k ~ tau_k`` and stay finite below.
+    By Snell (see :func:`_exit_breakpoints`) the viewer's outside cosine is
+    ``m^2 = b_k^2 + (n_k c_k / n_e)^2``, ``b_k^2 = 1 - (n_k / n_e)^2``, so ``c_k = 0``
+    is reached at ``m = e_k``: the horizon ``e_k = 0`` for a layer of the exit index
+    (``c_k = m``) and the critical angle ``e_k = b_k`` for a less dense one (``c_k``
+    grows like ``sqrt(m - b_k)``). A denser layer never gets there: ``c_k`` is at least
+    ``sqrt(1 - (n_e / n_k)^2)``, and ``exp(-tau_k / c_k)``, bounded by 1 where
+    ``Re c_k > 0``, is analytic in ``m`` but at the branch points ``+-i |b_k|``, which
+    :func:`_exit_breakpoints` resolves where they are near: such a layer needs no
+    pieces here. For ``n_k = n_e``, 16 points on 5-degree bins left 7e-7 at
+    ``tau = 0.01`` (7e-5 at 1e-3, 1.7e-9 at 0.1, 3e-12 at 0.3) in both tables at any
+    ``theta_i``, and more in the BTDF at grazing incidence (2.7e-5 at ``tau = 0.01``,
+    ``theta_i = 89.9`` deg); at a critical angle (``n_k = 1.3`` under 1.64) 2e-6 at
+    0.01, 3e-10 at 0.3 and 1.7e-12 at ``tau = 1`` (errors against adaptive quadrature of
+    the point functions). The scale that matters is ``d(tau)`` below, not ``tau``
+    against the bin: ``tau = 0.1`` is wider than a 5-degree bin (0.087) and still left
+    1.7e-9.
+
+    So for every layer of finite ``tau_k > 0`` that is not denser than ``n_e``, with
+    ``d(c) = m(c) - e_k = (n_k c / n_e)^2 / (m(c) + e_k)`` (no cancellation) the
+    distance from ``e_k`` at which the cosine is ``c``, pieces are placed at
+    ``m = e_k + d_0 3^j`` (``j >= 0``, ``d_0 = d(tau_k / 27)``) while
+    ``d_0 3^j < 2 span`` (``span`` the widest bin in radians): graded geometrically
+    toward the singular point ``m = e_k`` as in :func:`_exit_breakpoints`, every piece
+    sees it at least half its own width away, and ``|exp(-tau/c)| <= 1`` there, so the
+    16-point rule converges as ``(2 + sqrt 3)^-32`` on each; below ``d_0``,
+    ``exp(-tau_k / c_k) < e^-27``. Only where ``d(tau_k) < 10 span`` (``_THIN_SPANS``):
+    farther away the bins see a smooth enough function (without pieces: 1e-13 to 2e-13
+    at ``d`` = 6 to 7 ``span``, 6e-15 at 11.5 for a matched layer of ``tau = 1`` and
+    3e-15 at 21 at a critical angle), so thick layers keep their tables' numbers. At the
+    other end, the region ``c_k < tau_k`` weighs about ``d(tau_k) / w`` of its bin
+    (width ``w``) in the bin average: none are placed where ``d(tau_k) <= 1e-15 span``,
+    and none closer to ``e_k`` than that (e.g. ``tau_k = 1e-300``, where ``d`` underflows).
+    Points where the viewer's direction cannot reach layer ``k`` from the exit medium
+    (below the critical angle of a layer between them, where every term that involves
+    ``c_k`` vanishes) are left out. The pieces depend on the indices, depths and edges,
+    not on ``theta_i``.
+    """
+    n = np.ascontiguousarray(n, dtype=np.float64)
+    tau = np.ascontiguousarray(tau, dtype=np.float64)
+    t_edges = np.ascontiguousarray(t_edges, dtype=np.float64)
+    return _thin_pieces(reflect, n.tobytes(), tau.tobytes(), t_edges.tobytes())
+
+
+@functools.lru_cache(maxsize=1024)
+def _thin_pieces(
+    reflect: bool, n_bytes: bytes, tau_bytes: bytes, edges_bytes: bytes
+) -> tuple[float, ...]:
+    """:func:`_thin_breakpoints` of indices, depths and edges as float64 bytes (cached)."""
+    n = np.frombuffer(n_bytes)
+    tau = np.frombuffer(tau_bytes)
+    n_e = float(n[0] if reflect else n[-1])
+    span = float(np.radians(np.max(np.diff(np.frombuffer(edges_bytes)))))
+    layers = [float(x) for x in n[1:-1]]
+    b2 = [(n_e - nk) * (n_e + nk) / (n_e * n_e) for nk in layers]
+    ends = [float(np.sqrt(x)) if x > 0.0 else 0.0 for x in b2]  # where c_k = 0 (denser: 0)
+    out: set[float] = set()
+    for k, (tk, nk) in enumerate(zip(tau.tolist(), layers, strict=True)):
+        if not 0.0 < tk < np.inf or b2[k] < 0.0:
+            continue
+        e = ends[k]
+
+        def dist(c: float, e: float = e, x2: float = b2[k], r: float = nk / n_e) -> float:
+            y = r * c  # (e = 0 only for a matched layer, r = 1: there d = c exactly)
+            return y if e == 0.0 else y * y / (float(np.sqrt(x2 + y * y)) + e)
+
+        floor = 1e-15 * span  # a region of c_k < tau_k this narrow weighs below rounding
+        if not floor < dist(tk) < _THIN_SPANS * span:
+            continue
+        # the media between layer k and the exit medium: below a critical angle of one of
+        # them the viewer's direction does not reach layer k
+        gate = max(ends[: k + 1] if reflect else ends[k:])
+        d = max(dist(tk / _THIN_FLOOR), floor)
+        while d < 2.0 * span and e + d < 1.0:
+            if e + d > gate:
+                out.add(float(np.degrees(np.arccos(e + d))))
+            d *= _GRAZING_RATIO
     return tuple(sorted(out))
 
 
@@ -1169,7 +1301,10 @@ def single_scatter_brdf_table(
     layer index-matched to the medium above, into pieces graded toward the horizon
     (:func:`_grazing_breakpoints`), and, where a layer's index is within a few percent of
     ``n_above``, into pieces graded toward the horizon or the critical angle next to which
-    its refraction on the way out changes (:func:`_exit_breakpoints`). The result is
+    its refraction on the way out changes, or from a bin edge just before a critical
+    angle (:func:`_exit_breakpoints`), and, for a thin layer not denser than ``n_above``,
+    into pieces graded toward where the viewer's cosine in it vanishes
+    (:func:`_thin_breakpoints`). The result is
     :func:`bin_average` of :func:`single_scatter_brdf` with these breakpoints (same nodes
     and weights), evaluated by a numba kernel that computes the
     light's internal directions once, the viewer's once per ``theta_o`` node and only the
@@ -1207,7 +1342,10 @@ def single_scatter_btdf_table(
     of the layers with ``n_k < n_below``, for layers with ``g >= PEAK_G`` into pieces
     graded toward the forward peak around the unscattered beam (:func:`_peak_breakpoints`),
     and, where a layer's index is within a few percent of ``n_below``, into pieces graded
-    toward the horizon or a critical angle (:func:`_exit_breakpoints`).
+    toward the horizon or a critical angle, or from a bin edge just before a critical
+    angle (:func:`_exit_breakpoints`), and, for a thin layer not denser than
+    ``n_below``, toward where the viewer's cosine in it vanishes
+    (:func:`_thin_breakpoints`).
     Zeros for a semi-infinite stack. Evaluated as :func:`single_scatter_brdf_table` is.
 
     Parameters
@@ -1293,8 +1431,10 @@ def _tables(
     """Bin averages of the single-scatter BRDF (side 1) and/or BTDF (side 0) of stacks.
 
     The same quadrature as :func:`bin_average` of the point functions, with the
-    ``theta_o`` intervals split at the critical angles of the exit side and at the exit
-    pieces of nearly matched layers (:func:`_exit_breakpoints`), and, per incident
+    ``theta_o`` intervals split at the critical angles of the exit side, at the exit
+    pieces of nearly matched layers and of bin edges next to a critical angle
+    (:func:`_exit_breakpoints`) and at the pieces of thin layers
+    (:func:`_thin_breakpoints`), and, per incident
     angle, at the pieces of grazing incidence (:func:`_grazing_breakpoints`) and both
     axes at the graded pieces of a phase-function peak; the tables that share a rule
     run in one parallel call of :func:`_tables_many`. Returns
@@ -1320,6 +1460,7 @@ def _tables(
             n_view = n[c, 0] if side == 1 else n[c, -1]
             bps = tuple(_critical_angles(n[c, 1:-1], n_view))
             bps += _exit_breakpoints(side == 1, n[c], t_edges)
+            bps += _thin_breakpoints(side == 1, n[c], tau[c], t_edges)
             for t in range(ti.size):
                 peak_t, peak_p = _peak_breakpoints(
                     side == 1, sin_i[t], g[c], n[c], t_edges, p_edges

@@ -763,8 +763,11 @@ def test_tables_equal_previous_numpy_implementation(stack):
         (an.single_scatter_btdf_table, old_btdf, stack.n_below, False),
     ):
         got = table(stack, ti, te, pe, n_quad=8)
-        # the same rule: these coarse bins also get the exit pieces of a few stacks
-        exit_pieces = an._exit_breakpoints(reflect, stack.arrays()[3], te)
+        # the same rule: these coarse bins also get the exit and thin pieces of a few stacks
+        tau, _, _, n = stack.arrays()
+        exit_pieces = an._exit_breakpoints(reflect, n, te) + an._thin_breakpoints(
+            reflect, n, tau, te
+        )
         expected = old_bin_average(
             lambda a, b, c, p=point: p(stack, a, b, c),
             ti,
@@ -784,12 +787,16 @@ def test_default_table_equals_previous_numpy_implementation():
     te = np.linspace(0, 90, 19)
     pe = np.linspace(0, 180, 19)
     ti = [0.0, 60.0]
-    for table, point, old_point, n_ext in (
-        (an.single_scatter_brdf_table, an.single_scatter_brdf, old_brdf, 1.3),
-        (an.single_scatter_btdf_table, an.single_scatter_btdf, old_btdf, 1.6),
+    tau, _, _, n = stack.arrays()
+    for table, point, old_point, n_ext, reflect in (
+        (an.single_scatter_brdf_table, an.single_scatter_brdf, old_brdf, 1.3, True),
+        (an.single_scatter_btdf_table, an.single_scatter_btdf, old_btdf, 1.6, False),
     ):
         got = table(stack, ti, te, pe)
-        crit = old_critical_angles(stack, n_ext)
+        # the critical angles, and the thin pieces of the layers with one (tau <= 1.3)
+        crit = old_critical_angles(stack, n_ext) + list(
+            an._exit_breakpoints(reflect, n, te) + an._thin_breakpoints(reflect, n, tau, te)
+        )
         expected = old_bin_average(
             lambda a, b, c, f=old_point: f(stack, a, b, c), ti, te, pe, 16, crit
         )
@@ -1326,3 +1333,155 @@ def test_no_exit_pieces_where_every_index_differs_from_the_exit_medium():
     m = np.cos(np.radians(pieces))[::-1]
     np.testing.assert_allclose(m[1:] / m[:-1], 3.0, rtol=1e-9)
     assert m[0] == pytest.approx(math.sqrt((1.0 + 1e-6) ** 2 - 1.0) / 3.0, rel=1e-9)
+
+
+def thin_scales(stack, n_ext):
+    """Break points in ``m`` for :func:`quad_bin_average` where the viewer's cosine in each
+    layer of finite depth is ``tau_k 3^j``: ``m^2 = 1 - (n_k/n_ext)^2 (1 - c^2)`` (Snell,
+    written out again, not sss's), from ``c = tau / 81`` up to ``c = 1``."""
+    out = set()
+    for lay in stack.layers:
+        if not 0.0 < lay.optical_depth < math.inf:
+            continue
+        r2 = (lay.n / n_ext) ** 2
+        for j in range(-4, 16):  # exp(-tau/c) < 1e-35 below c = tau/81
+            c = lay.optical_depth * 3.0**j
+            m2 = 1.0 - r2 * (1.0 - c * c)
+            if 0.0 < m2 < 1.0:
+                out.add(math.sqrt(m2))
+    return sorted(out)
+
+
+def _thin(n, tau, a=0.9, g=0.5):
+    return Layer(optical_depth=tau, albedo=a, g=g, n=n)
+
+
+@pytest.mark.parametrize(
+    "side,stack,theta_i,bins",
+    [
+        ("brdf", Stack([_thin(1.0, 1e-3)]), [0.0, 60.0], (16, 17)),  # matched, in air
+        ("btdf", Stack([_thin(1.0, 1e-2)]), [0.0, 89.9], (17,)),
+        ("brdf", Stack([_thin(1.0, 0.1)]), [45.0], (17,)),  # tau above the bin width
+        # only the attenuation exp(-tau/c) of a clear thin layer above (BRDF) or below
+        ("brdf", Stack([_thin(1.0, 1e-3, a=0.0), _thin(1.5, 1.0)]), [30.0], (17,)),
+        ("btdf", Stack([_thin(1.5, 1.0), _thin(1.0, 1e-3, a=0.0)]), [30.0], (17,)),
+        # less dense than the exit medium: c -> 0 at the critical angle, 52.5 deg (mid-bin)
+        ("brdf", Stack([_thin(1.3, 1e-2)], n_above=N_MID), [0.0], (9, 10)),
+        ("btdf", Stack([_thin(1.3, 1e-2)], n_below=N_MID), [0.0], (10,)),
+    ],
+)
+def test_tables_resolve_a_thin_layer_where_the_viewers_cosine_in_it_vanishes(
+    monkeypatch, side, stack, theta_i, bins
+):
+    """The depth factors and the attenuation depend on a layer's optical depth through
+    exp(-tau / c), c the viewer's cosine in the layer, which turns over at c ~ tau: at
+    the horizon for a layer of the exit index (c = m), at the critical angle for a less
+    dense one (c ~ sqrt(m - m_c)). For tau far below (or near) the width of a 5-degree
+    bin that scale is missed by the 16 Gauss points of the bin. The default tables equal
+    an independent adaptive quadrature of the point function (quad_bin_average with the
+    scales c = tau 3^j as break points, asked for 1e-13 relative) to 1e-12, which leaves
+    room for rounding in the sums of a few thousand terms and in quad's own estimate;
+    without the thin pieces the rule was off by 2e-9 (tau = 0.1) to 7e-5 (tau = 1e-3),
+    asserted below (> 1e-10) so that this check has teeth."""
+    to, ph = np.linspace(0.0, 90.0, 19), np.linspace(0.0, 180.0, 19)
+    table = getattr(an, f"single_scatter_{side}_table")
+    point = getattr(an, f"single_scatter_{side}")
+    n_ext = stack.n_above if side == "brdf" else stack.n_below
+    points = exit_scales(stack, n_ext) + thin_scales(stack, n_ext)
+    keys = [(t, b, p) for t in range(len(theta_i)) for b in bins for p in (0, 17)]
+    func = functools.partial(point, stack)
+    exact = {
+        (t, b, p): quad_bin_average(func, theta_i[t], to[b : b + 2], ph[p : p + 2], points)
+        for t, b, p in keys
+    }
+    got = table(stack, theta_i, to, ph)
+    for key in keys:
+        assert got[key] == pytest.approx(exact[key], rel=1e-12, abs=0.0)
+    monkeypatch.setattr(an, "_thin_breakpoints", lambda *args: ())
+    plain = table(stack, theta_i, to, ph)
+    assert max(abs(plain[key] / exact[key] - 1.0) for key in keys) > 1e-10
+
+
+def test_thin_pieces_only_where_the_viewers_cosine_reaches_the_depth():
+    """No thin pieces for layers denser than the exit medium (the cosine stays above
+    sqrt(1 - (n_e/n)^2): 0.64 for 1.3 in air, however thin the layer), for semi-infinite
+    or clear-of-depth (tau = 0) layers, nor where c = tau lies beyond 10 of the widest
+    bins (a thick layer: the tables keep their numbers). A thin matched layer gets points
+    at m = (tau / 27) 3^j up to twice the widest bin."""
+    edges = np.linspace(0, 90, 19)
+    span = math.radians(5.0)
+    for tau in (1e-6, 1e-3, 0.1, 1.0):
+        for n in ([1.3], [1.5], [1.3, 1.5]):
+            ns = np.array([1.0, *n, 1.0])
+            taus = np.full(len(n), tau)
+            assert an._thin_breakpoints(True, ns, taus, edges) == ()
+            assert an._thin_breakpoints(False, ns, taus, edges) == ()
+    one = np.array([1.0, 1.0, 1.0])
+    for tau in (0.0, math.inf, 1.01 * 10.0 * span):
+        assert an._thin_breakpoints(True, one, np.array([tau]), edges) == ()
+    assert an._thin_breakpoints(True, one, np.array([0.99 * 10.0 * span]), edges) != ()
+    pieces = an._thin_breakpoints(True, one, np.array([1e-3]), edges)
+    m = np.cos(np.radians(pieces))[::-1]
+    np.testing.assert_allclose(m[1:] / m[:-1], 3.0, rtol=1e-9)
+    assert m[0] == pytest.approx(1e-3 / 27.0, rel=1e-9)
+    assert m[-1] < 2.0 * span <= 3.0 * m[-1]
+    # a matched layer under a layer with a critical angle: no points where it is unreachable
+    ns = np.array([1.5, 1.3, 1.5, 1.0])
+    crit = math.sqrt(1.0 - (1.3 / 1.5) ** 2)
+    pieces = an._thin_breakpoints(True, ns, np.array([1.0, 0.3]), edges)
+    assert pieces and np.all(np.cos(np.radians(pieces)) > crit)
+
+
+@pytest.mark.parametrize(
+    "side,stack",
+    [
+        ("brdf", Stack([_thin(1.3, 2.0)], n_above=1.5)),
+        ("btdf", Stack([_thin(1.3, 2.0)], n_below=1.5)),
+        ("brdf", Stack([_thin(1.3, 2.0), _thin(1.4, 1.0)], n_above=1.5)),  # in a stack
+        ("btdf", Stack([_thin(1.4, 1.0), _thin(1.3, 2.0)], n_below=1.5)),
+    ],
+)
+def test_tables_resolve_a_critical_angle_just_past_a_bin_edge(monkeypatch, side, stack):
+    """n = 1.3 against 1.5 has its critical angle at 60.07 deg, just past the edge of the
+    55-60 deg bin: the branch point of the layer's cosine lies outside that bin at 1.4 % of
+    its width (in cos theta_o), and no breakpoint of it. The default tables equal the
+    adaptive quadrature of the point function (asked for 1e-13) to 1e-12 (room for
+    rounding, as above) in that bin and the next; without the edge's pieces the rule was
+    off by 3e-7 to 1e-6 (asserted > 1e-8). tau = 2 keeps the thin pieces out, so that
+    removing the exit pieces removes exactly the edge's."""
+    to, ph = np.linspace(0.0, 90.0, 19), np.linspace(0.0, 180.0, 19)
+    theta_i = [0.0, 45.0]
+    table = getattr(an, f"single_scatter_{side}_table")
+    point = getattr(an, f"single_scatter_{side}")
+    n_ext = stack.n_above if side == "brdf" else stack.n_below
+    points = exit_scales(stack, n_ext) + thin_scales(stack, n_ext)
+    keys = [(t, b, p) for t in range(2) for b in (11, 12) for p in (0, 17)]
+    func = functools.partial(point, stack)
+    exact = {
+        (t, b, p): quad_bin_average(func, theta_i[t], to[b : b + 2], ph[p : p + 2], points)
+        for t, b, p in keys
+    }
+    got = table(stack, theta_i, to, ph)
+    for key in keys:
+        assert got[key] == pytest.approx(exact[key], rel=1e-12, abs=0.0)
+    assert an._thin_breakpoints(side == "brdf", stack.arrays()[3], stack.arrays()[0], to) == ()
+    monkeypatch.setattr(an, "_exit_breakpoints", lambda *args: ())
+    plain = table(stack, theta_i, to, ph)
+    assert max(abs(plain[key] / exact[key] - 1.0) for key in keys) > 1e-8
+
+
+def test_edge_pieces_only_where_a_critical_angle_is_near_an_edge():
+    """A critical angle farther than a quarter of a bin's width past its edge leaves the
+    rule as it was: 1.33 (62.46 deg) and 1.4 (68.96 deg) under or over 1.5 on 1-, 5- and
+    10-degree bins get no exit pieces; 1.3 (60.07 deg) on 5-degree bins gets them inside
+    the 55-60 deg bin only, graded from its edge by h 3^j, h = cos 60 - cos 60.07."""
+    for edges in (np.linspace(0, 90, 91), np.linspace(0, 90, 19), np.linspace(0, 90, 10)):
+        for n in ([1.33], [1.4], [1.33, 1.4], [1.4, 1.33]):
+            ns = np.array([1.5, *n, 1.5])
+            assert an._exit_breakpoints(True, ns, edges) == ()
+            assert an._exit_breakpoints(False, ns, edges) == ()
+    pieces = np.array(an._exit_breakpoints(True, np.array([1.5, 1.3, 1.0]), np.linspace(0, 90, 19)))
+    assert pieces.size and np.all((55.0 < pieces) & (pieces < 60.0))
+    h = 0.5 - math.sqrt(1.0 - (1.3 / 1.5) ** 2)
+    offsets = np.sort(np.cos(np.radians(pieces)) - 0.5)
+    np.testing.assert_allclose(offsets, h / 3.0 * 3.0 ** np.arange(offsets.size), rtol=1e-7)
