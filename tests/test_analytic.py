@@ -1272,6 +1272,26 @@ def _layer(n, g=0.5):
 N_MID = 1.3 / math.sin(math.radians(52.5))  # puts the critical angle of n = 1.3 mid-bin
 
 
+def _table_against_quad(monkeypatch, side, stack, theta_i, bins, points, pieces) -> float:
+    """Assert that the default table (5-degree bins) equals quad_bin_average (asked for
+    1e-13) to 1e-12 in the given theta_o bins at phi bins 0 and 17, then return the worst
+    relative error of the rule without the ``_{pieces}_breakpoints`` pieces."""
+    to, ph = np.linspace(0.0, 90.0, 19), np.linspace(0.0, 180.0, 19)
+    table = getattr(an, f"single_scatter_{side}_table")
+    func = functools.partial(getattr(an, f"single_scatter_{side}"), stack)
+    keys = [(t, b, p) for t in range(len(theta_i)) for b in bins for p in (0, 17)]
+    exact = {
+        (t, b, p): quad_bin_average(func, theta_i[t], to[b : b + 2], ph[p : p + 2], points)
+        for t, b, p in keys
+    }
+    got = table(stack, theta_i, to, ph)
+    for key in keys:
+        assert got[key] == pytest.approx(exact[key], rel=1e-12, abs=0.0)
+    monkeypatch.setattr(an, f"{pieces}_breakpoints", lambda *args: ())
+    plain = table(stack, theta_i, to, ph)
+    return max(abs(plain[key] / exact[key] - 1.0) for key in keys)
+
+
 @pytest.mark.parametrize(
     "side,stack,theta_i,bins",
     [
@@ -1301,22 +1321,9 @@ def test_tables_resolve_the_exit_through_a_nearly_matched_interface(
     terms and in quad's own estimate, and is far below the errors of the rule without
     the exit pieces (7.5e-6 at eps = 1e-6, 1.6e-10 at 1e-4, 3e-11 for 1 - 1e-6, 6e-8 next
     to the critical angle; asserted below, so this check has teeth)."""
-    to, ph = np.linspace(0.0, 90.0, 19), np.linspace(0.0, 180.0, 19)
-    table = getattr(an, f"single_scatter_{side}_table")
-    point = getattr(an, f"single_scatter_{side}")
     points = exit_scales(stack, stack.n_above if side == "brdf" else stack.n_below)
-    keys = [(t, b, p) for t in range(len(theta_i)) for b in bins for p in (0, 17)]
-    func = functools.partial(point, stack)
-    exact = {
-        (t, b, p): quad_bin_average(func, theta_i[t], to[b : b + 2], ph[p : p + 2], points)
-        for t, b, p in keys
-    }
-    got = table(stack, theta_i, to, ph)
-    for key in keys:
-        assert got[key] == pytest.approx(exact[key], rel=1e-12, abs=0.0)
-    monkeypatch.setattr(an, "_exit_breakpoints", lambda *args: ())
-    plain = table(stack, theta_i, to, ph)
-    assert max(abs(plain[key] / exact[key] - 1.0) for key in keys) > 1e-11
+    worst = _table_against_quad(monkeypatch, side, stack, theta_i, bins, points, "_exit")
+    assert worst > 1e-11
 
 
 def test_no_exit_pieces_where_every_index_differs_from_the_exit_medium():
@@ -1383,23 +1390,10 @@ def test_tables_resolve_a_thin_layer_where_the_viewers_cosine_in_it_vanishes(
     room for rounding in the sums of a few thousand terms and in quad's own estimate;
     without the thin pieces the rule was off by 2e-9 (tau = 0.1) to 7e-5 (tau = 1e-3),
     asserted below (> 1e-10) so that this check has teeth."""
-    to, ph = np.linspace(0.0, 90.0, 19), np.linspace(0.0, 180.0, 19)
-    table = getattr(an, f"single_scatter_{side}_table")
-    point = getattr(an, f"single_scatter_{side}")
     n_ext = stack.n_above if side == "brdf" else stack.n_below
     points = exit_scales(stack, n_ext) + thin_scales(stack, n_ext)
-    keys = [(t, b, p) for t in range(len(theta_i)) for b in bins for p in (0, 17)]
-    func = functools.partial(point, stack)
-    exact = {
-        (t, b, p): quad_bin_average(func, theta_i[t], to[b : b + 2], ph[p : p + 2], points)
-        for t, b, p in keys
-    }
-    got = table(stack, theta_i, to, ph)
-    for key in keys:
-        assert got[key] == pytest.approx(exact[key], rel=1e-12, abs=0.0)
-    monkeypatch.setattr(an, "_thin_breakpoints", lambda *args: ())
-    plain = table(stack, theta_i, to, ph)
-    assert max(abs(plain[key] / exact[key] - 1.0) for key in keys) > 1e-10
+    worst = _table_against_quad(monkeypatch, side, stack, theta_i, bins, points, "_thin")
+    assert worst > 1e-10
 
 
 def test_thin_pieces_only_where_the_viewers_cosine_reaches_the_depth():
@@ -1449,25 +1443,12 @@ def test_tables_resolve_a_critical_angle_just_past_a_bin_edge(monkeypatch, side,
     rounding, as above) in that bin and the next; without the edge's pieces the rule was
     off by 3e-7 to 1e-6 (asserted > 1e-8). tau = 2 keeps the thin pieces out, so that
     removing the exit pieces removes exactly the edge's."""
-    to, ph = np.linspace(0.0, 90.0, 19), np.linspace(0.0, 180.0, 19)
-    theta_i = [0.0, 45.0]
-    table = getattr(an, f"single_scatter_{side}_table")
-    point = getattr(an, f"single_scatter_{side}")
+    to = np.linspace(0.0, 90.0, 19)
     n_ext = stack.n_above if side == "brdf" else stack.n_below
     points = exit_scales(stack, n_ext) + thin_scales(stack, n_ext)
-    keys = [(t, b, p) for t in range(2) for b in (11, 12) for p in (0, 17)]
-    func = functools.partial(point, stack)
-    exact = {
-        (t, b, p): quad_bin_average(func, theta_i[t], to[b : b + 2], ph[p : p + 2], points)
-        for t, b, p in keys
-    }
-    got = table(stack, theta_i, to, ph)
-    for key in keys:
-        assert got[key] == pytest.approx(exact[key], rel=1e-12, abs=0.0)
     assert an._thin_breakpoints(side == "brdf", stack.arrays()[3], stack.arrays()[0], to) == ()
-    monkeypatch.setattr(an, "_exit_breakpoints", lambda *args: ())
-    plain = table(stack, theta_i, to, ph)
-    assert max(abs(plain[key] / exact[key] - 1.0) for key in keys) > 1e-8
+    worst = _table_against_quad(monkeypatch, side, stack, [0.0, 45.0], (11, 12), points, "_exit")
+    assert worst > 1e-8
 
 
 def test_edge_pieces_only_where_a_critical_angle_is_near_an_edge():
