@@ -372,10 +372,11 @@ class DaskExecutor:
         Worker processes of the LocalCluster (default: 2, or the core count if smaller).
         More workers than cores share them, with one numba thread each.
     timeout : float, optional
-        With an address: seconds to wait for the scheduler to answer, and then, if it has
-        no worker, seconds to wait for one to join. With either: while jobs run, seconds
-        a cluster that has lost all its workers waits for one to join (s; default
-        :data:`SCHEDULER_TIMEOUT_S`, 10 s each).
+        With an address: seconds to wait for the scheduler to answer, then, if it has no
+        worker, for one to join, and, while jobs run, for a worker to join a cluster that
+        has none left or whose scheduler stopped answering (s; default
+        :data:`SCHEDULER_TIMEOUT_S`, 10 s each). A LocalCluster has no such limit: its
+        nanny restarts a worker that died, however long that takes.
     log : callable, optional
         Called with a line of text before waiting for a worker to join.
 
@@ -383,8 +384,8 @@ class DaskExecutor:
     ------
     SchedulerError
         When the scheduler does not answer within ``timeout``, or no worker joins it
-        within ``timeout`` more; from :meth:`run`, when the cluster has had no worker
-        for ``timeout`` while jobs were left.
+        within ``timeout`` more; from :meth:`run` on a cluster at an address, when no
+        worker was seen for ``timeout`` while jobs were left.
 
     Notes
     -----
@@ -542,10 +543,12 @@ class DaskExecutor:
     def _wait(self, done) -> bool:  # noqa: ANN001 (a distributed.as_completed)
         """Wait until ``done`` has a finished job (True) or none is left (False).
 
-        The cluster's workers are counted every :data:`WORKER_CHECK_S` s of waiting; once
-        none is left, the wait goes on for ``timeout`` s (a worker that joins meanwhile
-        takes over the jobs), then raises :class:`SchedulerError`. Without this, a cluster
-        whose workers all left (killed, or their batch jobs ended) waited forever.
+        On a cluster at an address, its workers are counted every :data:`WORKER_CHECK_S`
+        s of waiting; once none is seen (none left, or the scheduler does not answer the
+        count within ``timeout``), the wait goes on for ``timeout`` s (a worker that joins
+        meanwhile takes over the jobs), then raises :class:`SchedulerError`. Without this,
+        a cluster whose workers all left (killed, or their batch jobs ended) waited
+        forever. A LocalCluster's nanny restarts its workers: there it only waits.
         """
         gone = None  # when no worker was first seen
         check = time.monotonic() + WORKER_CHECK_S
@@ -553,7 +556,7 @@ class DaskExecutor:
             if done.is_empty():
                 return False
             now = time.monotonic()
-            if now >= check:
+            if now >= check and self._cluster is None:
                 check = now + WORKER_CHECK_S
                 n = self._count_workers()
                 if n is None or n > 0:
@@ -562,26 +565,33 @@ class DaskExecutor:
                     gone = now
                     if self._log is not None:
                         self._log(
-                            f"the cluster has no worker left; waiting up to {self._timeout:g} s "
-                            "for one to join ..."
+                            "the cluster has no worker left (or its scheduler does not "
+                            f"answer); waiting up to {self._timeout:g} s for one ..."
                         )
                 elif now - gone >= self._timeout:
                     raise SchedulerError(
-                        f"all workers left the cluster and none joined within {self._timeout:g} s"
+                        f"no worker for {self._timeout:g} s (all workers left the cluster, "
+                        "or its scheduler stopped answering)"
                     )
             with done.thread_condition:
                 done.thread_condition.wait(timeout=0.1)
         return True
 
     def _count_workers(self) -> int | None:
-        """The cluster's workers, or None when the scheduler cannot tell (lost: its
+        """The cluster's workers (0 when the scheduler does not answer within
+        ``timeout``), or None when the connection is gone (a lost scheduler: its
         cancelled jobs then end the run)."""
+        import asyncio
+
         if self.client.status != "running":
             return None
-        try:
-            return len(self.client.nthreads())
+        try:  # Client.nthreads() has no timeout: a stopped scheduler would block it
+            ncores = self.client.sync(self.client.scheduler.ncores, callback_timeout=self._timeout)
+        except (TimeoutError, asyncio.TimeoutError):
+            return 0
         except Exception:  # noqa: BLE001 (a lost scheduler; reported by the jobs)
             return None
+        return len(ncores)
 
     def close(self) -> None:
         """Close the client and, if embedded, the cluster (also if the client fails to).

@@ -346,14 +346,16 @@ def test_a_client_that_fails_after_the_local_cluster_started_leaves_nothing_runn
     assert os.environ.get("NUMBA_NUM_THREADS") == before
 
 
-def test_two_local_clusters_leave_this_process_environment_as_it_was():
+def test_two_local_clusters_leave_this_process_environment_as_it_was(monkeypatch):
     """Two LocalClusters open at once, closed in the order they were opened: their
-    workers get their share of the cores, and this process's NUMBA_NUM_THREADS is not
-    changed while they run nor after (it used to be set while a cluster ran, and the
-    second cluster's close put back the first one's share)."""
+    workers get their share of the cores (not this process's NUMBA_NUM_THREADS, set to a
+    value that is neither share), and this process's NUMBA_NUM_THREADS is not changed
+    while they run nor after (it used to be set while a cluster ran, and the second
+    cluster's close put back the first one's share)."""
     from sss.executor import DaskExecutor
 
     cores = os.cpu_count() or 1
+    monkeypatch.setenv("NUMBA_NUM_THREADS", str(cores + 1))  # numba here has read its own
     before = os.environ.get("NUMBA_NUM_THREADS")
     first = DaskExecutor("local", 1)
     try:
@@ -443,10 +445,10 @@ def test_a_cluster_whose_workers_all_leave_mid_sweep_fails_and_the_rerun_resumes
             worker.kill()
             worker.wait()
     assert "Traceback" not in rest, rest
-    assert "the cluster has no worker left; waiting up to 2 s for one to join" in rest
+    assert "the cluster has no worker left (or its scheduler does not answer); waiting " in rest
     last = rest.strip().splitlines()[-1]
     assert last.startswith(
-        f"error: --scheduler {address}: all workers left the cluster and none joined within 2 s"
+        f"error: --scheduler {address}: no worker for 2 s (all workers left the cluster"
     ), rest
     assert "rerun the same command to resume" in last
     assert elapsed < 2 + 2 * 1.0 + 10, elapsed  # the wait, two worker counts, slack
@@ -456,3 +458,69 @@ def test_a_cluster_whose_workers_all_leave_mid_sweep_fails_and_the_rerun_resumes
     assert again.returncode == 0, again.stderr
     assert f"resuming {out}: {saved} of {N_CASES} case(s) already done" in again.stdout
     _assert_same_numbers(ref, out)
+
+
+class _NeverDone:
+    """An as_completed stand-in whose job finishes after ``polls`` waits."""
+
+    def __init__(self, polls: int) -> None:
+        import threading
+
+        self.polls = polls
+        self.thread_condition = threading.Condition()
+
+    def has_ready(self) -> bool:
+        self.polls -= 1
+        return self.polls < 0
+
+    def is_empty(self) -> bool:
+        return False
+
+
+def _bare_executor(cluster, timeout: float, count):
+    from sss.executor import DaskExecutor
+
+    ex = DaskExecutor.__new__(DaskExecutor)  # no cluster: _wait and _count_workers only
+    ex._cluster, ex._timeout, ex._log, ex._count_workers = cluster, timeout, None, count
+    return ex
+
+
+def test_the_worker_watchdog_is_for_clusters_at_an_address_only(monkeypatch):
+    """With no worker seen, a cluster at an address gives up after the timeout; a
+    LocalCluster keeps waiting (its nanny restarts the workers, however slowly: a
+    restart that took longer than the timeout stopped the run, which then advised an
+    option that --scheduler local refuses)."""
+    import sss.executor
+    from sss.executor import SchedulerError
+
+    monkeypatch.setattr(sss.executor, "WORKER_CHECK_S", 0.01)
+    seen = []
+    with pytest.raises(SchedulerError, match="no worker for 0.05 s"):
+        _bare_executor(None, 0.05, lambda: seen.append(0) or 0)._wait(_NeverDone(10**6))
+    assert len(seen) >= 2
+    local = _bare_executor(object(), 0.05, lambda: pytest.fail("counted a LocalCluster"))
+    t0 = time.monotonic()
+    assert local._wait(_NeverDone(8)) is True  # eight waits of 0.1 s: past the timeout
+    assert time.monotonic() - t0 > 0.05
+
+
+def test_a_scheduler_that_stops_answering_counts_as_no_worker():
+    """Counting the workers with a timeout: a scheduler that does not answer (stopped,
+    or cut off) is no worker seen, so the watchdog's timeout runs out (Client.nthreads
+    has none: it blocked the run forever); a lost connection is not counted."""
+    import asyncio
+
+    class Client:
+        status = "running"
+        scheduler = type("S", (), {"ncores": None})()
+
+        def sync(self, func, callback_timeout=None):
+            assert callback_timeout == 0.5
+            raise asyncio.TimeoutError()
+
+    ex = _bare_executor(None, 0.5, None)
+    del ex._count_workers  # the real one
+    ex.client = Client()
+    assert ex._count_workers() == 0
+    ex.client.status = "closed"
+    assert ex._count_workers() is None
