@@ -651,6 +651,8 @@ def _check_layer_index(
         The problem and the allowed values (empty when accepted).
     """
     rng = f"0..{n_layers - 1}" if n_layers else "no layers defined"
+    if len(text) > 30 and _INTEGER_TEXT.fullmatch(text):  # beyond any stack (and int()'s limit)
+        return None, f"layer index of {len(text)} digits out of range{note}", rng
     if _CANONICAL_INDEX.fullmatch(text):
         idx = int(text)
         if idx < n_layers:
@@ -972,7 +974,7 @@ def _sweep_target(
             idx_text, n_layers, lambda i: f'"layer.{i}.{pname}"'
         )
         if idx is None:
-            numeric = _INTEGER_TEXT.fullmatch(idx_text) is not None
+            numeric = _INTEGER_TEXT.fullmatch(idx_text) is not None and len(idx_text) <= 30
             canonical = f"layer.{int(idx_text)}.{pname}" if numeric else name
             if canonical != name and canonical in swept_names:
                 what += ", which is also swept: one list per parameter"
@@ -1233,10 +1235,13 @@ def _long_integer() -> tuple[str, str]:
 
 
 def _long_integer_line(text: str) -> int | None:
-    """The line of the first integer over :data:`_INT_DIGITS` digits in ``text``, if any."""
-    for m in re.finditer(r"[0-9][0-9_]*", text):
-        if len(m.group().replace("_", "")) > _INT_DIGITS:
-            return text.count("\n", 0, m.start()) + 1
+    """The line of the first integer over :data:`_INT_DIGITS` digits in ``text`` outside
+    comments, if any (a ``#`` inside a string ends the search of its line early)."""
+    for number, line in enumerate(text.splitlines(), start=1):
+        code = line.split("#", 1)[0]
+        for m in re.finditer(r"[0-9][0-9_]*", code):
+            if len(m.group().replace("_", "")) > _INT_DIGITS:
+                return number
     return None
 
 

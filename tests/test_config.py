@@ -1141,6 +1141,19 @@ def test_integer_over_the_digit_limit_is_a_problem(tmp_path):
     assert len(problems) == 2, problems
     assert f": --set simulation.photons: {expected}" in problems[0]
     assert ": layer.0.g: 2.0 is out of range" in problems[1]
+    # the line of the integer, not of a comment of digits before it
+    text = f"# {big}\n" + edit("photons = 1000", f"photons = {big}")
+    assert problems_of(tmp_path, text) == [f"{tmp_path / 'case.toml'}: line 3: {expected}"]
+
+
+def test_a_layer_index_of_thousands_of_digits_is_a_problem(tmp_path):
+    """In --set and in a sweep key (int() of it raised past the digit limit: a traceback)."""
+    index = "1" * 5000
+    problems = problems_of(tmp_path, BASE, overrides=[f"layer.{index}.g=0.5"])
+    assert len(problems) == 1 and "layer index of 5000 digits out of range" in problems[0]
+    assert problems[0].endswith("(allowed: 0..1)")
+    problems = problems_of(tmp_path, BASE + f'\n[sweep]\n"layer.{index}.g" = [0.1, 0.2]\n')
+    assert len(problems) == 1 and "layer index of 5000 digits out of range" in problems[0]
 
 
 def test_forced_diffusion_outside_its_range_is_a_config_error(tmp_path, capsys):
