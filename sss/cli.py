@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import decimal
 import json
-import math
 import os
 import re
 import signal
@@ -67,7 +67,7 @@ def _integer(name: str, text: str, allowed: str) -> int:
     """An integer option: decimal digits, or a number in float notation whose value is an
     integer (``1e5``, as the config accepts it); a usage error naming ``name`` else."""
     t = text.strip()
-    digits = t.lstrip("+-")
+    digits = t.lstrip("+-").lstrip("0")
     if digits.isdigit() and len(digits) > 30:  # beyond every range (and int()'s limit)
         raise argparse.ArgumentTypeError(
             f"{name} = an integer of {len(digits)} digits outside allowed range {allowed}"
@@ -76,12 +76,14 @@ def _integer(name: str, text: str, allowed: str) -> int:
         return int(t)
     except ValueError:
         pass
-    try:
-        x = float(t) if len(t) <= 30 else math.nan
-    except ValueError:
-        x = math.nan
-    if math.isfinite(x) and x.is_integer():
-        return int(x)
+    try:  # exactly an integer as written (2**62 - 1 as a float would be rounded)
+        exact = decimal.Decimal(t) if len(t) <= 100 else None
+    except decimal.InvalidOperation:
+        exact = None
+    if exact is not None and exact.is_finite() and exact == exact.to_integral_value():
+        if exact.adjusted() > 30:  # beyond every range (and a huge int() otherwise)
+            raise argparse.ArgumentTypeError(f"{name} = {t} outside allowed range {allowed}")
+        return int(exact)
     shown = repr(text) if len(text) <= 30 else f"{text[:20]!r}... ({len(text)} characters)"
     raise argparse.ArgumentTypeError(
         f"{name} must be an integer in allowed range {allowed}, got {shown}"

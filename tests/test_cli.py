@@ -130,6 +130,8 @@ def test_malformed_configs_exit_2_with_message(tmp_path, capsys, name, text, key
         (["--seed", "9" * 5000], "--seed = an integer of 5000 digits outside allowed range [0, 2"),
         (["--seed", "x" * 5000], "--seed must be an integer in allowed range [0, 2**62], got 'xx"),
         (["--photons", "1e30"], "simulation.photons"),  # an integer, out of the config's range
+        (["--photons", "1e400"], "--photons = 1e400 outside allowed range >= 1"),
+        (["--seed", "4611686018427387903.5"], "--seed must be an integer in allowed range"),
         (["--seed", "-3"], "--seed = -3 outside allowed range"),
         (["--workers", "0"], "--workers = 0 outside allowed range >= 1"),
         (["--scheduler", "nowhere"], "allowed 'local' or a scheduler address"),
@@ -157,6 +159,11 @@ def test_integer_options_take_float_notation_of_an_integer():
     args = build_parser().parse_args(["x.toml", "--photons", "1.5e3", "--seed", "7.0"])
     assert (args.photons, args.seed) == (1500, 7)
     assert isinstance(args.photons, int) and isinstance(args.seed, int)
+    # exactly as written: 2**62 - 1 in float notation is not rounded to 2**62
+    args = build_parser().parse_args(["x.toml", "--seed", "4611686018427387903.0"])
+    assert args.seed == 2**62 - 1
+    args = build_parser().parse_args(["x.toml", "--photons", "0" * 40 + "12"])
+    assert args.photons == 12
 
 
 def test_out_creates_missing_directories_and_keeps_odd_names(tmp_path):
