@@ -2459,6 +2459,7 @@ class Results:
                     optical_depth=float(v["optical_depth"][i, j]),
                     albedo=float(v["albedo"][i, j]),
                     name=name,
+                    stored=True,
                     **common,
                 )
             else:
@@ -2467,10 +2468,13 @@ class Results:
                     mu_a=float(v["mu_a"][i, j]),
                     mu_s=float(v["mu_s"][i, j]),
                     name=name,
+                    stored=True,
                     **common,
                 )
             layers.append(lay)
-        return Stack(layers, n_above=float(v["n_above"][i]), n_below=float(v["n_below"][i]))
+        return Stack(
+            layers, n_above=float(v["n_above"][i]), n_below=float(v["n_below"][i]), stored=True
+        )
 
     def case(self, i: int) -> Result:
         """Case ``i`` as a :class:`sss.result.Result` (bit-exact copy of what was committed).

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import numbers
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,6 +34,15 @@ _OPTICAL = ("optical_depth", "albedo")
 N_MIN = 0.01
 N_MAX = 100.0
 _N_RANGE = f"[{N_MIN:g}, {N_MAX:g}]"
+
+
+def _index_range(stored: bool) -> tuple[str, Callable[[float], bool]]:
+    """The allowed indices, as text and as a test: ``[N_MIN, N_MAX]``, or any positive
+    finite index for a stack read back from a result file (``stored``; files written
+    before the range was set may hold others)."""
+    if stored:
+        return "(0, inf)", lambda x: 0.0 < x < math.inf
+    return _N_RANGE, lambda x: N_MIN <= x <= N_MAX
 
 
 def _where(index: int | None) -> str:
@@ -81,6 +90,9 @@ class Layer:
         Free label (e.g. ``"epidermis"``).
     index : int, optional
         Position in a stack, used only to name the layer in error messages.
+    stored : bool
+        A layer read back from a result file: any positive finite ``n`` (files written
+        before the range was set may hold indices outside it).
 
     Raises
     ------
@@ -109,6 +121,7 @@ class Layer:
         albedo: float | None = None,
         name: str = "",
         index: int | None = None,
+        stored: bool = False,
     ) -> None:
         w = _where(index)
         physical = {
@@ -169,11 +182,12 @@ class Layer:
                 )
             a = ms / mu_t if mu_t > 0.0 else 0.0
         gg = _check_number("g", g, index, "(-1, 1)")
-        nn = _check_number("n", n, index, _N_RANGE)
+        n_range, n_ok = _index_range(stored)
+        nn = _check_number("n", n, index, n_range)
         if not -1.0 < gg < 1.0:
             raise ValueError(f"{w}: g = {gg} outside allowed range (-1, 1)")
-        if not N_MIN <= nn <= N_MAX:
-            raise ValueError(f"{w}: n = {nn} outside allowed range {_N_RANGE}")
+        if not n_ok(nn):
+            raise ValueError(f"{w}: n = {nn} outside allowed range {n_range}")
         for key, val in (
             ("optical_depth", tau),
             ("albedo", a),
@@ -217,6 +231,9 @@ class Stack:
     n_below : float
         Refractive index of the medium below the last layer (in [0.01, 100]). Ignored for a
         semi-infinite last layer. Default 1.
+    stored : bool
+        A stack read back from a result file: any positive finite ``n_above``,
+        ``n_below`` (see :class:`Layer`).
 
     Raises
     ------
@@ -234,6 +251,8 @@ class Stack:
         layers: Sequence[Layer | Mapping],
         n_above: float = 1.0,
         n_below: float = 1.0,
+        *,
+        stored: bool = False,
     ) -> None:
         if isinstance(layers, (Layer, Mapping)) or not isinstance(layers, Sequence):
             raise ValueError("layers must be a sequence (list) of Layer, top layer first")
@@ -253,10 +272,11 @@ class Stack:
                 )
             built.append(lay)
         ambient = {}
+        n_range, n_ok = _index_range(stored)
         for key, val in (("n_above", n_above), ("n_below", n_below)):
-            x = ambient[key] = _real("", key, val, _N_RANGE)
-            if not N_MIN <= x <= N_MAX:
-                raise ValueError(f"{key} = {val} outside allowed range {_N_RANGE}")
+            x = ambient[key] = _real("", key, val, n_range)
+            if not n_ok(x):
+                raise ValueError(f"{key} = {val} outside allowed range {n_range}")
         object.__setattr__(self, "layers", tuple(built))
         object.__setattr__(self, "n_above", ambient["n_above"])
         object.__setattr__(self, "n_below", ambient["n_below"])

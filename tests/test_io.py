@@ -276,6 +276,23 @@ def test04_single_case_file(tmp_path):
     assert_same_result(make_case(0)[0], res.case(0))
 
 
+def test_a_file_with_indices_outside_todays_range_is_read(tmp_path):
+    """Indices that a file written before the range [0.01, 100] may hold (n = 150, an
+    ambient 0.005) are read back as they are (the range applies to new input only)."""
+    import h5py
+
+    path = tmp_path / "old.h5"
+    write_all(path, 1)
+    with h5py.File(path, "r+") as f:
+        f["n"][0, 0] = 150.0
+        f["n_above"][0] = 0.005
+    stack = load(path).stack(0)
+    assert (stack.layers[0].n, stack.n_above) == (150.0, 0.005)
+    assert load(path).case(0).stack == stack
+    with pytest.raises(ValueError, match=r"n = 150\.0 outside allowed range \[0\.01, 100\]"):
+        Layer(optical_depth=1.0, albedo=0.5, n=150.0)
+
+
 def _assert_resumes_with(path: Path, expected: set[int], n: int = 4) -> None:
     w = ResultWriter(path, CONFIG, n)
     assert w.done_cases() == expected
