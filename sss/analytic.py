@@ -1299,12 +1299,13 @@ def single_scatter_brdf_table(
     where the table sees it (backscattering; forward scattering at grazing incidence; in
     ``theta_o`` and ``phi``, :func:`_peak_breakpoints`), and, at grazing incidence on a
     layer index-matched to the medium above, into pieces graded toward the horizon
-    (:func:`_grazing_breakpoints`), and, where a layer's index is within a few percent of
-    ``n_above``, into pieces graded toward the horizon or the critical angle next to which
-    its refraction on the way out changes, or from a bin edge just before a critical
-    angle (:func:`_exit_breakpoints`), and, for a thin layer not denser than ``n_above``,
-    into pieces graded toward where the viewer's cosine in it vanishes
-    (:func:`_thin_breakpoints`). The result is
+    (:func:`_grazing_breakpoints`), and, where a layer's index is so near ``n_above`` that
+    ``|1 - (n_k / n_above)^2|`` is below a quarter of the squared widest bin (in radians;
+    within about 0.1 % for 5-degree bins), into pieces graded toward the horizon or the
+    critical angle next to which its refraction on the way out changes, or from a bin
+    edge just before a critical angle (:func:`_exit_breakpoints`), and, for a thin layer
+    not denser than ``n_above``, into pieces graded toward where the viewer's cosine in
+    it vanishes (:func:`_thin_breakpoints`). The result is
     :func:`bin_average` of :func:`single_scatter_brdf` with these breakpoints (same nodes
     and weights), evaluated by a numba kernel that computes the
     light's internal directions once, the viewer's once per ``theta_o`` node and only the
@@ -1341,7 +1342,8 @@ def single_scatter_btdf_table(
     The ``theta_o`` intervals are split at the critical angles ``arcsin(n_k / n_below)``
     of the layers with ``n_k < n_below``, for layers with ``g >= PEAK_G`` into pieces
     graded toward the forward peak around the unscattered beam (:func:`_peak_breakpoints`),
-    and, where a layer's index is within a few percent of ``n_below``, into pieces graded
+    and, where a layer's index is as near ``n_below`` (about 0.1 % for 5-degree bins; see
+    :func:`single_scatter_brdf_table`), into pieces graded
     toward the horizon or a critical angle, or from a bin edge just before a critical
     angle (:func:`_exit_breakpoints`), and, for a thin layer not denser than
     ``n_below``, toward where the viewer's cosine in it vanishes
