@@ -99,6 +99,10 @@ class _Sentinel:
         return self.name
 
 
+#: Most threads a config may ask for (a bound for the config alone: a run refuses more than
+#: numba's ``NUMBA_NUM_THREADS``, which this module does not import numba to read).
+MAX_THREADS = 4096
+
 #: Most photons per incident angle (``sss.engine.MAX_PHOTONS``, 2**32 chunks of 4096: one
 #: random stream each; written out here so that reading a config does not load numba).
 MAX_PHOTONS = 2**44
@@ -273,8 +277,9 @@ SCHEMA: tuple[KeySpec, ...] = (
             "Scattering orders tallied separately (higher orders are lumped together).",
             lo=1, hi=1000),
     KeySpec("simulation", "threads", "int", ABSENT,
-            "Worker threads; leave out to use all cores. Not part of the resolved config.",
-            lo=1, affects_results=False),
+            "Worker threads; leave out to use all cores (a run also refuses more than numba's "
+            "`NUMBA_NUM_THREADS`). Not part of the resolved config.",
+            lo=1, hi=MAX_THREADS, affects_results=False),
     # [stack]
     KeySpec("stack", "n_above", "float", 1.0,
             "Refractive index of the ambient medium above the stack.", lo=N_MIN, hi=N_MAX,

@@ -852,6 +852,12 @@ MALFORMED = [
         "1e+300 is out of range (allowed: integer in [0, 4611686018427387904])",
     ),
     (
+        "threads-huge",  # passed --dry-run; beyond TOML's integers in a resolved config
+        edit("photons = 1000", "photons = 1000\nthreads = 100000000000000000000"),
+        "simulation.threads",
+        "100000000000000000000 is out of range (allowed: integer in [1, 4096])",
+    ),
+    (
         "output-nul",  # was accepted; the run's probe of the directory raised ValueError
         BASE + '[output]\npath = "results/a\\u0000b.h5"\n',
         "output.path",
