@@ -317,6 +317,11 @@ SCHEDULER_TIMEOUT_S = 10.0
 #: waits for a job to finish.
 WORKER_CHECK_S = 1.0
 
+#: Seconds a LocalCluster may have no worker while jobs are left before the run fails:
+#: its nanny restarts a worker that died, but gives it up if it is not back within
+#: distributed's ``lost-worker-timeout`` (15 s by default), and none comes back then.
+LOCAL_WORKER_TIMEOUT_S = 60.0
+
 
 class SchedulerError(RuntimeError):
     """A Dask scheduler that cannot run jobs: it does not answer, or no worker joins it."""
@@ -375,8 +380,8 @@ class DaskExecutor:
         With an address: seconds to wait for the scheduler to answer, then, if it has no
         worker, for one to join, and, while jobs run, for a worker to join a cluster that
         has none left or whose scheduler stopped answering (s; default
-        :data:`SCHEDULER_TIMEOUT_S`, 10 s each). A LocalCluster has no such limit: its
-        nanny restarts a worker that died, however long that takes.
+        :data:`SCHEDULER_TIMEOUT_S`, 10 s each). A LocalCluster, whose nanny restarts a
+        worker that died, waits :data:`LOCAL_WORKER_TIMEOUT_S` for one instead.
     log : callable, optional
         Called with a line of text before waiting for a worker to join.
 
@@ -384,8 +389,8 @@ class DaskExecutor:
     ------
     SchedulerError
         When the scheduler does not answer within ``timeout``, or no worker joins it
-        within ``timeout`` more; from :meth:`run` on a cluster at an address, when no
-        worker was seen for ``timeout`` while jobs were left.
+        within ``timeout`` more; from :meth:`run`, when no worker was seen for
+        ``timeout`` (:data:`LOCAL_WORKER_TIMEOUT_S` on a LocalCluster) while jobs were left.
 
     Notes
     -----
@@ -403,7 +408,7 @@ class DaskExecutor:
     ) -> None:
         from dask.distributed import Client
 
-        self._timeout = timeout
+        self._timeout = timeout if scheduler != "local" else LOCAL_WORKER_TIMEOUT_S
         self._log = log
         self._cluster = self._start_local(workers) if scheduler == "local" else None
         client = None
@@ -543,12 +548,13 @@ class DaskExecutor:
     def _wait(self, done) -> bool:  # noqa: ANN001 (a distributed.as_completed)
         """Wait until ``done`` has a finished job (True) or none is left (False).
 
-        On a cluster at an address, its workers are counted every :data:`WORKER_CHECK_S`
-        s of waiting; once none is seen (none left, or the scheduler does not answer the
-        count within ``timeout``), the wait goes on for ``timeout`` s (a worker that joins
+        The cluster's workers are counted every :data:`WORKER_CHECK_S` s of waiting;
+        once none is seen (none left, or the scheduler does not answer the count within
+        the executor's timeout), the wait goes on for that timeout (a worker that joins
         meanwhile takes over the jobs), then raises :class:`SchedulerError`. Without this,
         a cluster whose workers all left (killed, or their batch jobs ended) waited
-        forever. A LocalCluster's nanny restarts its workers: there it only waits.
+        forever. On a LocalCluster the timeout is :data:`LOCAL_WORKER_TIMEOUT_S`, beyond
+        the time its nanny takes to restart a worker or give it up.
         """
         gone = None  # when no worker was first seen
         check = time.monotonic() + WORKER_CHECK_S
@@ -556,7 +562,7 @@ class DaskExecutor:
             if done.is_empty():
                 return False
             now = time.monotonic()
-            if now >= check and self._cluster is None:
+            if now >= check:
                 check = now + WORKER_CHECK_S
                 n = self._count_workers()
                 if n is None or n > 0:
@@ -569,10 +575,12 @@ class DaskExecutor:
                             f"answer); waiting up to {self._timeout:g} s for one ..."
                         )
                 elif now - gone >= self._timeout:
-                    raise SchedulerError(
-                        f"no worker for {self._timeout:g} s (all workers left the cluster, "
-                        "or its scheduler stopped answering)"
+                    why = (
+                        "its workers died and were not restarted"
+                        if self._cluster is not None
+                        else "all workers left the cluster, or its scheduler stopped answering"
                     )
+                    raise SchedulerError(f"no worker for {self._timeout:g} s ({why})")
             with done.thread_condition:
                 done.thread_condition.wait(timeout=0.1)
         return True

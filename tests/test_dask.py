@@ -270,15 +270,12 @@ def test_ctrl_c_stops_the_cluster_keeps_the_cases_and_the_rerun_resumes(tmp_path
     _assert_same_numbers(ref, out)
 
 
-def test_a_scheduler_lost_mid_sweep_fails_with_one_line_and_keeps_the_cases(tmp_path, sweep):
-    """The scheduler's process killed while the sweep runs: exit 1 within seconds, one
-    message line naming the cause and no traceback (there were the client's reconnection
-    traceback and a message of two lines); the finished cases are kept, and a rerun on a
-    LocalCluster completes them with the numbers of an uninterrupted run."""
-    cfg, ref = sweep
-    out = tmp_path / "lost.h5"
+def _cluster_process() -> subprocess.Popen:
+    """A scheduler with one worker thread in a process of its own, which prints the
+    scheduler's address (one job at a time, on one core: still busy when a test kills or
+    stops it)."""
     code = (
-        "import sys, time\n"
+        "import time\n"
         "from dask.distributed import LocalCluster\n"
         "c = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,\n"
         "                 protocol='tcp', host='127.0.0.1', dashboard_address=None,\n"
@@ -286,10 +283,20 @@ def test_a_scheduler_lost_mid_sweep_fails_with_one_line_and_keeps_the_cases(tmp_
         "print(c.scheduler_address, flush=True)\n"
         "time.sleep(300)\n"
     )
-    cluster = subprocess.Popen(  # one job at a time, on one core: still busy at the kill
+    return subprocess.Popen(
         [sys.executable, "-c", code], cwd=ROOT, text=True, stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL, env={**os.environ, "NUMBA_NUM_THREADS": "1"},
     )  # fmt: skip
+
+
+def test_a_scheduler_lost_mid_sweep_fails_with_one_line_and_keeps_the_cases(tmp_path, sweep):
+    """The scheduler's process killed while the sweep runs: exit 1 within seconds, one
+    message line naming the cause and no traceback (there were the client's reconnection
+    traceback and a message of two lines); the finished cases are kept, and a rerun on a
+    LocalCluster completes them with the numbers of an uninterrupted run."""
+    cfg, ref = sweep
+    out = tmp_path / "lost.h5"
+    cluster = _cluster_process()
     try:
         address = cluster.stdout.readline().strip()
         p = _popen(str(cfg), "--out", str(out), "--scheduler", address)
@@ -352,12 +359,13 @@ def test_two_local_clusters_leave_this_process_environment_as_it_was(monkeypatch
     value that is neither share), and this process's NUMBA_NUM_THREADS is not changed
     while they run nor after (it used to be set while a cluster ran, and the second
     cluster's close put back the first one's share)."""
-    from sss.executor import DaskExecutor
+    from sss.executor import LOCAL_WORKER_TIMEOUT_S, DaskExecutor
 
     cores = os.cpu_count() or 1
     monkeypatch.setenv("NUMBA_NUM_THREADS", str(cores + 1))  # numba here has read its own
     before = os.environ.get("NUMBA_NUM_THREADS")
     first = DaskExecutor("local", 1)
+    assert first._timeout == LOCAL_WORKER_TIMEOUT_S  # not --scheduler-timeout's default
     try:
         second = DaskExecutor("local", 2)
         try:
@@ -485,23 +493,26 @@ def _bare_executor(cluster, timeout: float, count):
     return ex
 
 
-def test_the_worker_watchdog_is_for_clusters_at_an_address_only(monkeypatch):
-    """With no worker seen, a cluster at an address gives up after the timeout; a
-    LocalCluster keeps waiting (its nanny restarts the workers, however slowly: a
-    restart that took longer than the timeout stopped the run, which then advised an
-    option that --scheduler local refuses)."""
+def test_the_worker_watchdog_gives_up_after_the_timeout(monkeypatch):
+    """With no worker seen, the wait gives up after the executor's timeout, saying why:
+    for a cluster at an address, all workers left or its scheduler stopped answering;
+    for a LocalCluster, its workers died and were not restarted (its nanny gives a
+    worker up after distributed's lost-worker-timeout, 15 s: the run then hung
+    forever), after LOCAL_WORKER_TIMEOUT_S rather than --scheduler-timeout (a nanny's
+    slow restart stopped the run). A worker seen again resets the wait."""
     import sss.executor
-    from sss.executor import SchedulerError
+    from sss.executor import LOCAL_WORKER_TIMEOUT_S, SchedulerError
 
     monkeypatch.setattr(sss.executor, "WORKER_CHECK_S", 0.01)
     seen = []
-    with pytest.raises(SchedulerError, match="no worker for 0.05 s"):
+    with pytest.raises(SchedulerError, match=r"no worker for 0.05 s \(all workers left"):
         _bare_executor(None, 0.05, lambda: seen.append(0) or 0)._wait(_NeverDone(10**6))
     assert len(seen) >= 2
-    local = _bare_executor(object(), 0.05, lambda: pytest.fail("counted a LocalCluster"))
-    t0 = time.monotonic()
-    assert local._wait(_NeverDone(8)) is True  # eight waits of 0.1 s: past the timeout
-    assert time.monotonic() - t0 > 0.05
+    with pytest.raises(SchedulerError, match=r"no worker for 0.05 s \(its workers died"):
+        _bare_executor(object(), 0.05, lambda: 0)._wait(_NeverDone(10**6))
+    counts = iter([0, 0, 1] * 10**4)  # the worker comes back before the timeout
+    assert _bare_executor(None, 0.5, lambda: next(counts))._wait(_NeverDone(12)) is True
+    assert LOCAL_WORKER_TIMEOUT_S > 15.0 + sss.executor.SCHEDULER_TIMEOUT_S
 
 
 def test_a_scheduler_that_stops_answering_counts_as_no_worker():
@@ -524,3 +535,37 @@ def test_a_scheduler_that_stops_answering_counts_as_no_worker():
     assert ex._count_workers() == 0
     ex.client.status = "closed"
     assert ex._count_workers() is None
+
+
+def test_a_scheduler_stopped_mid_sweep_fails_in_bounded_time_and_keeps_the_cases(tmp_path, sweep):
+    """The cluster's process (scheduler and its one worker) stopped with SIGSTOP mid-sweep:
+    the connection stays open, nothing answers. The run counts no worker (the count has a
+    timeout; Client.nthreads() had none and blocked forever), says that it waits, and
+    exits 1 within about twice --scheduler-timeout, one line, the cases kept."""
+    cfg, _ = sweep
+    out = tmp_path / "stopped.h5"
+    cluster = _cluster_process()
+    try:
+        address = cluster.stdout.readline().strip()
+        p = _popen(str(cfg), "--out", str(out), "--scheduler", address,
+                   "--scheduler-timeout", "2")  # fmt: skip
+        try:
+            _read_until(p, "case 1/")
+            cluster.send_signal(signal.SIGSTOP)
+            t0 = time.monotonic()
+            _, rest = p.communicate(timeout=60)  # TimeoutExpired, not a hang, if it waits on
+            elapsed = time.monotonic() - t0
+        finally:
+            p.kill()
+    finally:
+        cluster.send_signal(signal.SIGCONT)
+        cluster.kill()
+        cluster.wait()
+    assert p.returncode == 1, rest
+    assert "Traceback" not in rest, rest
+    assert "waiting up to 2 s for one" in rest
+    last = rest.strip().splitlines()[-1]
+    assert last.startswith(f"error: --scheduler {address}: no worker for 2 s"), rest
+    assert "rerun the same command to resume" in last
+    assert elapsed < 2 * 2 + 2 * 1.0 + 10, elapsed  # count timeout, wait, checks, slack
+    assert 1 <= int(load(out).done.sum()) < N_CASES
