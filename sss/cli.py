@@ -63,6 +63,15 @@ class _UsageError(Exception):
     pass
 
 
+#: A number in float notation, as ``--photons`` and ``--seed`` take it (no underscores:
+#: ``decimal.Decimal`` would accept them anywhere).
+_FLOAT_TEXT = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+
+#: Most ``--workers`` (as ``simulation.threads``' bound, ``sss.config.MAX_THREADS``; a
+#: test checks that they agree).
+MAX_WORKERS = 4096
+
+
 def _integer(name: str, text: str, allowed: str) -> int:
     """An integer option: decimal digits, or a number in float notation whose value is an
     integer (``1e5``, as the config accepts it); a usage error naming ``name`` else."""
@@ -76,11 +85,12 @@ def _integer(name: str, text: str, allowed: str) -> int:
         return int(t)
     except ValueError:
         pass
-    try:  # exactly an integer as written (2**62 - 1 as a float would be rounded)
-        exact = decimal.Decimal(t) if len(t) <= 100 else None
-    except decimal.InvalidOperation:
-        exact = None
-    if exact is not None and exact.is_finite() and exact == exact.to_integral_value():
+    exact = None  # exactly an integer as written (2**62 - 1 as a float would be rounded)
+    if _FLOAT_TEXT.fullmatch(t) and len(t.lstrip("+-").lstrip("0")) <= 100:
+        exact = decimal.Decimal(t)
+    if exact is not None and exact == exact.to_integral_value():
+        if exact == 0:
+            return 0
         if exact.adjusted() > 30:  # beyond every range (and a huge int() otherwise)
             raise argparse.ArgumentTypeError(f"{name} = {t} outside allowed range {allowed}")
         return int(exact)
@@ -90,11 +100,13 @@ def _integer(name: str, text: str, allowed: str) -> int:
     )
 
 
-def _positive_int(name: str):
+def _positive_int(name: str, hi: int | None = None):
+    allowed = ">= 1" if hi is None else f"[1, {hi}]"
+
     def parse(text: str) -> int:
-        value = _integer(name, text, ">= 1")
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"{name} = {value} outside allowed range >= 1")
+        value = _integer(name, text, allowed)
+        if value < 1 or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"{name} = {value} outside allowed range {allowed}")
         return value
 
     return parse
@@ -174,7 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="print the expanded cases and the estimated cost; run nothing",
     )  # fmt: skip
     p.add_argument(
-        "--workers", type=_positive_int("--workers"), default=None,
+        "--workers", type=_positive_int("--workers", MAX_WORKERS), default=None,
         help="in-process: numba threads; with --scheduler local: worker processes "
         "(each gets NUMBA_NUM_THREADS = cores / workers); ignored with a tcp:// scheduler "
         "(its workers are as started); method = auto and the cheap models run in-process",
@@ -652,9 +664,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         kept = _kept(out)
         if isinstance(exc, SchedulerError):
+            hint = (
+                ""
+                if args.scheduler == "local"
+                else "; --scheduler-timeout SECONDS waits longer, --scheduler local runs on "
+                "this machine"
+            )
             print(
-                f"error: --scheduler {args.scheduler}: {exc}; --scheduler-timeout SECONDS "
-                "waits longer, --scheduler local runs on this machine"
+                f"error: --scheduler {args.scheduler}: {exc}{hint}"
                 + (f" ({kept})" if kept else ""),
                 file=sys.stderr,
             )

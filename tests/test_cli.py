@@ -131,9 +131,14 @@ def test_malformed_configs_exit_2_with_message(tmp_path, capsys, name, text, key
         (["--seed", "x" * 5000], "--seed must be an integer in allowed range [0, 2**62], got 'xx"),
         (["--photons", "1e30"], "simulation.photons"),  # an integer, out of the config's range
         (["--photons", "1e400"], "--photons = 1e400 outside allowed range >= 1"),
+        (["--seed", "_10"], "--seed must be an integer in allowed range [0, 2**62], got '_10'"),
+        (["--seed", "1_0.0"], "--seed must be an integer in allowed range"),
+        (["--photons", "0e31"], "--photons = 0 outside allowed range >= 1"),
+        (["--workers", "1" * 40], "--workers = an integer of 40 digits outside allowed range"),
+        (["--workers", "4097"], "--workers = 4097 outside allowed range [1, 4096]"),
         (["--seed", "4611686018427387903.5"], "--seed must be an integer in allowed range"),
         (["--seed", "-3"], "--seed = -3 outside allowed range"),
-        (["--workers", "0"], "--workers = 0 outside allowed range >= 1"),
+        (["--workers", "0"], "--workers = 0 outside allowed range [1, 4096]"),
         (["--scheduler", "nowhere"], "allowed 'local' or a scheduler address"),
         (["--set", "layer.0.g"], "expected KEY=VALUE"),
         (["--set", "layer.0.g=1.5"], "layer.0.g"),
@@ -164,6 +169,15 @@ def test_integer_options_take_float_notation_of_an_integer():
     assert args.seed == 2**62 - 1
     args = build_parser().parse_args(["x.toml", "--photons", "0" * 40 + "12"])
     assert args.photons == 12
+    args = build_parser().parse_args(["x.toml", "--photons", "0" * 98 + "1.0", "--seed", "1_000"])
+    assert (args.photons, args.seed) == (1, 1000)
+
+
+def test_the_workers_bound_is_the_threads_bound():
+    import sss.cli
+    import sss.config
+
+    assert sss.cli.MAX_WORKERS == sss.config.MAX_THREADS
 
 
 def test_out_creates_missing_directories_and_keeps_odd_names(tmp_path):
