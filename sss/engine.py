@@ -313,6 +313,7 @@ def plan_run(
     """
     if not isinstance(stack, Stack):
         raise ValueError(f"stack must be an sss.Stack, got {type(stack).__name__}")
+    stack.check_simulable()
     angles = _check_theta_i(theta_i)
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator = {estimator!r}: allowed {', '.join(ESTIMATORS)}")

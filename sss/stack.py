@@ -264,6 +264,8 @@ class Stack:
                 lay = Layer.from_mapping(lay, index=i)
             elif not isinstance(lay, Layer):
                 raise ValueError(f"layer {i}: expected a Layer or a mapping, got {type(lay)}")
+            if not stored and not N_MIN <= lay.n <= N_MAX:  # a layer read from a file
+                raise ValueError(f"layer {i}: n = {lay.n} outside allowed range {_N_RANGE}")
             if lay.semi_infinite and i != len(layers) - 1:
                 raise ValueError(
                     f"layer {i}: optical_depth = inf (infinite thickness), but only the last "
@@ -283,6 +285,23 @@ class Stack:
 
     def __len__(self) -> int:
         return len(self.layers)
+
+    def check_simulable(self) -> None:
+        """Raise ValueError unless every index lies in ``[N_MIN, N_MAX]``, where the
+        kernel's and the analytic module's factors are finite (a stack read back from a
+        result file, ``stored=True``, may hold others)."""
+        for key, x in (("n_above", self.n_above), ("n_below", self.n_below)):
+            if not N_MIN <= x <= N_MAX:
+                raise ValueError(
+                    f"{key} = {x} outside allowed range {_N_RANGE} for a simulation (a stack "
+                    "read from a result file written before the range may hold it)"
+                )
+        for i, lay in enumerate(self.layers):
+            if not N_MIN <= lay.n <= N_MAX:
+                raise ValueError(
+                    f"layer {i}: n = {lay.n} outside allowed range {_N_RANGE} for a simulation "
+                    "(a stack read from a result file written before the range may hold it)"
+                )
 
     @property
     def semi_infinite(self) -> bool:

@@ -15,6 +15,7 @@ import h5py
 import numpy as np
 import pytest
 
+import sss
 from sss.fresnel import critical_angle, reflectance
 from sss.io import FORMAT_VERSION, PHI_FOLDING, ResultFileConflict, ResultWriter, load
 from sss.result import Result
@@ -291,6 +292,12 @@ def test_a_file_with_indices_outside_todays_range_is_read(tmp_path):
     assert load(path).case(0).stack == stack
     with pytest.raises(ValueError, match=r"n = 150\.0 outside allowed range \[0\.01, 100\]"):
         Layer(optical_depth=1.0, albedo=0.5, n=150.0)
+    # such a stack is not simulated (where the range keeps the factors finite), nor does
+    # its stored layer pass into a new stack unchecked
+    with pytest.raises(ValueError, match=r"n_above = 0\.005 outside .* for a simulation"):
+        sss.simulate(stack, [0.0], 4096, seed=1)
+    with pytest.raises(ValueError, match=r"layer 0: n = 150\.0 outside allowed range"):
+        Stack(list(stack.layers))
 
 
 def _assert_resumes_with(path: Path, expected: set[int], n: int = 4) -> None:
