@@ -656,8 +656,11 @@ def _check_layer_index(
         The problem and the allowed values (empty when accepted).
     """
     rng = f"0..{n_layers - 1}" if n_layers else "no layers defined"
-    if len(text) > 30 and _INTEGER_TEXT.fullmatch(text):  # beyond any stack (and int()'s limit)
-        return None, f"layer index of {len(text)} digits out of range{note}", rng
+    digits = text.lstrip("+-").lstrip("0")
+    if _INTEGER_TEXT.fullmatch(text) and (len(digits) > 30 or len(text) > 4000):
+        # beyond any stack, or int()'s digit limit
+        size = f"{len(digits)} digits" if len(digits) > 30 else f"{len(text)} characters"
+        return None, f"layer index of {size} out of range{note}", rng
     if _CANONICAL_INDEX.fullmatch(text):
         idx = int(text)
         if idx < n_layers:
@@ -979,7 +982,7 @@ def _sweep_target(
             idx_text, n_layers, lambda i: f'"layer.{i}.{pname}"'
         )
         if idx is None:
-            numeric = _INTEGER_TEXT.fullmatch(idx_text) is not None and len(idx_text) <= 30
+            numeric = _INTEGER_TEXT.fullmatch(idx_text) is not None and len(idx_text) <= 4000
             canonical = f"layer.{int(idx_text)}.{pname}" if numeric else name
             if canonical != name and canonical in swept_names:
                 what += ", which is also swept: one list per parameter"

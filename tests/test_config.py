@@ -1160,6 +1160,11 @@ def test_a_layer_index_of_thousands_of_digits_is_a_problem(tmp_path):
     assert problems[0].endswith("(allowed: 0..1)")
     problems = problems_of(tmp_path, BASE + f'\n[sweep]\n"layer.{index}.g" = [0.1, 0.2]\n')
     assert len(problems) == 1 and "layer index of 5000 digits out of range" in problems[0]
+    # leading zeros are no digits: the hint to write it without them
+    problems = problems_of(tmp_path, BASE, overrides=[f"layer.{'0' * 33}1.g=0.5"])
+    assert len(problems) == 1 and "must be written without sign or leading zeros" in problems[0]
+    problems = problems_of(tmp_path, BASE, overrides=[f"layer.{'0' * 5000}1.g=0.5"])
+    assert len(problems) == 1 and "layer index of 5001 characters out of range" in problems[0]
 
 
 def test_forced_diffusion_outside_its_range_is_a_config_error(tmp_path, capsys):
