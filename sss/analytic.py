@@ -1302,8 +1302,9 @@ def single_scatter_brdf_table(
     (:func:`_grazing_breakpoints`), and, where a layer's index is so near ``n_above`` that
     ``|1 - (n_k / n_above)^2|`` is below a quarter of the squared widest bin (in radians;
     within about 0.1 % for 5-degree bins), into pieces graded toward the horizon or the
-    critical angle next to which its refraction on the way out changes, or from a bin
-    edge just before a critical angle (:func:`_exit_breakpoints`), and, for a thin layer
+    critical angle next to which its refraction on the way out changes, and, for any
+    index, from a bin edge just before a critical angle (:func:`_exit_breakpoints`), and,
+    for a thin layer
     not denser than ``n_above``, into pieces graded toward where the viewer's cosine in
     it vanishes (:func:`_thin_breakpoints`). The result is
     :func:`bin_average` of :func:`single_scatter_brdf` with these breakpoints (same nodes
@@ -1344,8 +1345,8 @@ def single_scatter_btdf_table(
     graded toward the forward peak around the unscattered beam (:func:`_peak_breakpoints`),
     and, where a layer's index is as near ``n_below`` (about 0.1 % for 5-degree bins; see
     :func:`single_scatter_brdf_table`), into pieces graded
-    toward the horizon or a critical angle, or from a bin edge just before a critical
-    angle (:func:`_exit_breakpoints`), and, for a thin layer not denser than
+    toward the horizon or a critical angle, and, for any index, from a bin edge just
+    before a critical angle (:func:`_exit_breakpoints`), and, for a thin layer not denser than
     ``n_below``, toward where the viewer's cosine in it vanishes
     (:func:`_thin_breakpoints`).
     Zeros for a semi-infinite stack. Evaluated as :func:`single_scatter_brdf_table` is.
