@@ -570,9 +570,14 @@ class DaskExecutor:
                 elif gone is None:
                     gone = now
                     if self._log is not None:
+                        why = (
+                            ""
+                            if self._cluster is not None
+                            else " (or its scheduler does not answer)"
+                        )
                         self._log(
-                            "the cluster has no worker left (or its scheduler does not "
-                            f"answer); waiting up to {self._timeout:g} s for one ..."
+                            f"the cluster has no worker left{why}; waiting up to "
+                            f"{self._timeout:g} s for one ..."
                         )
                 elif now - gone >= self._timeout:
                     why = (
