@@ -1417,6 +1417,7 @@ class ResultWriter:
         self._n_layers: int | None = None
         self._kinds: dict[str, str] = {}
         self._main_ours = False  # the main file at path is a snapshot of this batch
+        self._other_revision: int | None = None  # a complete file of another walk, kept
         self._fresh = bool(overwrite)  # old journal to clear and old file to replace
         self._journal_ok = False  # the journal file holds this batch's header: append to it
         self._jspans: dict[int, tuple[int, int]] = {}  # case -> (offset, length) in journal
@@ -1537,10 +1538,6 @@ class ResultWriter:
                     f"writes {FORMAT_VERSION!r}; use --overwrite or another --out"
                 )
             revision = int(attrs.get("kernel_revision", 1))  # files before it: revision 1
-            if revision != KERNEL_REVISION and not self._read_only:  # reading is fine
-                raise ResultFileConflict(
-                    _revision_conflict(f"the existing file {self.path}", revision)
-                )
             if str(attrs["config_toml"]) != self.config_toml:
                 raise self._conflict(
                     f"the existing file {self.path}",
@@ -1557,6 +1554,13 @@ class ResultWriter:
                     f"length_unit {attrs['length_unit']!r}, not {self.length_unit!r}",
                 )
             info = attrs["_info"]
+            if revision != KERNEL_REVISION and not self._read_only:  # reading is fine
+                if len(info["done"]) < self.n_cases or self.journal_path.exists():
+                    raise ResultFileConflict(
+                        _revision_conflict(f"the existing file {self.path}", revision)
+                    )
+                # complete: nothing to compute, so nothing to mix; it is kept as it is
+                self._other_revision = revision
             self._run_id = str(attrs["run_id"])
             self._created = str(attrs["created"])
             self._in_main = set(info["done"])
@@ -1919,6 +1923,10 @@ class ResultWriter:
         """
         if self._closed or self._read_only:
             raise ValueError("commit on a closed ResultWriter")
+        if self._other_revision is not None:
+            raise ResultFileConflict(
+                _revision_conflict(f"the existing file {self.path}", self._other_revision)
+            )
         indices = [int(i) for i in case_indices]
         c = len(indices)
         extra = [params, channels, single_analytic_brdf, single_analytic_btdf]

@@ -989,6 +989,36 @@ def test_a_file_of_another_walk_revision_is_not_resumed(tmp_path, monkeypatch):
     assert load(only).done.tolist() == [True, False, False]  # reading it is fine
 
 
+def test_a_complete_file_of_another_walk_revision_is_kept_as_it_is(tmp_path):
+    """A file of another revision that holds every case: nothing is computed, so nothing
+    would mix; the writer opens it (done_cases all), leaves it byte for byte as it is,
+    and refuses a commit (it used to refuse the file, so that rerunning a finished
+    command after an upgrade needed --overwrite). One case missing: refused as before."""
+    import hashlib
+
+    from sss.kernel import KERNEL_REVISION
+
+    path = tmp_path / "done.h5"
+    write_all(path, 3)
+    with h5py.File(path, "r+") as f:
+        f.attrs["kernel_revision"] = np.int64(KERNEL_REVISION - 1)
+    before = hashlib.sha256(path.read_bytes()).hexdigest()
+    w = ResultWriter(path, CONFIG, 3)
+    assert w.done_cases() == {0, 1, 2}
+    with pytest.raises(ResultFileConflict, match=rf"computed by revision {KERNEL_REVISION - 1}"):
+        commit_case(w, 0)
+    w.close()
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == before
+    assert not path.with_name(path.name + ".journal").exists()
+    partial = tmp_path / "partial.h5"
+    with ResultWriter(partial, CONFIG, 3) as w:
+        commit_case(w, 0)
+    with h5py.File(partial, "r+") as f:
+        f.attrs["kernel_revision"] = np.int64(KERNEL_REVISION - 1)
+    with pytest.raises(ResultFileConflict, match=r"computed by revision .*--overwrite"):
+        ResultWriter(partial, CONFIG, 3)
+
+
 def test_a_damaged_record_costs_only_its_own_cases(tmp_path):
     """A record damaged in the middle of the journal is skipped, and the intact records
     after it are still read (found again by their magic and checksums); a damaged header
