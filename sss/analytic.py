@@ -891,6 +891,18 @@ _THIN_SPANS = 10.0
 _THIN_FLOOR = 27.0
 
 
+def _widest_bin(t_edges: NDArray[np.float64]) -> float:
+    """Width of the widest ``theta_o`` bin, radians (the scale the graded pieces end at)."""
+    return float(np.radians(np.max(np.diff(t_edges))))
+
+
+def _branch_square(n_e: float, nk: float) -> float:
+    """``b^2 = 1 - (n_k / n_e)^2``, the square of the outside cosine at which the viewer's
+    cosine in medium ``n_k`` vanishes (:func:`_exit_breakpoints`), as a product: no
+    cancellation for a nearly matched layer."""
+    return (n_e - nk) * (n_e + nk) / (n_e * n_e)
+
+
 def _grazing_breakpoints(
     reflect: bool, cos_i: float, n: NDArray[np.float64], t_edges: NDArray[np.float64]
 ) -> tuple[float, ...]:
@@ -909,7 +921,7 @@ def _grazing_breakpoints(
     agree for a matched layer; a nearly matched one needs both), out to that width. None
     for the BTDF, or where no light enters (``m_i = 0``).
     """
-    span = float(np.radians(np.max(np.diff(t_edges))))
+    span = _widest_bin(t_edges)
     if not reflect or not 0.0 < cos_i:
         return ()
     sin2 = 1.0 - cos_i * cos_i
@@ -1003,9 +1015,8 @@ def _exit_pieces(reflect: bool, n_bytes: bytes, edges_bytes: bytes) -> tuple[flo
     n = np.frombuffer(n_bytes)
     t_edges = np.frombuffer(edges_bytes)
     n_e = float(n[0] if reflect else n[-1])
-    span = float(np.radians(np.max(np.diff(t_edges))))
-    # b_l^2 = 1 - (n_l/n_e)^2 as a product: no cancellation for a nearly matched layer
-    b2 = [(n_e - nk) * (n_e + nk) / (n_e * n_e) for nk in n[1:-1] if nk != n_e]
+    span = _widest_bin(t_edges)
+    b2 = [_branch_square(n_e, nk) for nk in n[1:-1] if nk != n_e]
     # (lower end e, largest h that gets pieces, extent of the pieces): the horizon and the
     # critical angles, then each edge below 90 deg as the lower end of the bin above it
     ends = [(e, 0.5 * span, 2.0 * span) for e in [0.0] + [float(np.sqrt(x)) for x in b2 if x > 0]]
@@ -1107,9 +1118,9 @@ def _thin_pieces(
     n = np.frombuffer(n_bytes)
     tau = np.frombuffer(tau_bytes)
     n_e = float(n[0] if reflect else n[-1])
-    span = float(np.radians(np.max(np.diff(np.frombuffer(edges_bytes)))))
+    span = _widest_bin(np.frombuffer(edges_bytes))
     layers = [float(x) for x in n[1:-1]]
-    b2 = [(n_e - nk) * (n_e + nk) / (n_e * n_e) for nk in layers]
+    b2 = [_branch_square(n_e, nk) for nk in layers]
     ends = [float(np.sqrt(x)) if x > 0.0 else 0.0 for x in b2]  # where c_k = 0 (denser: 0)
     out: set[float] = set()
     for k, (tk, nk) in enumerate(zip(tau.tolist(), layers, strict=True)):
@@ -1304,9 +1315,8 @@ def single_scatter_brdf_table(
     within about 0.1 % for 5-degree bins), into pieces graded toward the horizon or the
     critical angle next to which its refraction on the way out changes, and, for any
     index, from a bin edge just before a critical angle (:func:`_exit_breakpoints`), and,
-    for a thin layer
-    not denser than ``n_above``, into pieces graded toward where the viewer's cosine in
-    it vanishes (:func:`_thin_breakpoints`). The result is
+    for a thin layer not denser than ``n_above``, into pieces graded toward where the
+    viewer's cosine in it vanishes (:func:`_thin_breakpoints`). The result is
     :func:`bin_average` of :func:`single_scatter_brdf` with these breakpoints (same nodes
     and weights), evaluated by a numba kernel that computes the
     light's internal directions once, the viewer's once per ``theta_o`` node and only the
@@ -1344,11 +1354,10 @@ def single_scatter_btdf_table(
     of the layers with ``n_k < n_below``, for layers with ``g >= PEAK_G`` into pieces
     graded toward the forward peak around the unscattered beam (:func:`_peak_breakpoints`),
     and, where a layer's index is as near ``n_below`` (about 0.1 % for 5-degree bins; see
-    :func:`single_scatter_brdf_table`), into pieces graded
-    toward the horizon or a critical angle, and, for any index, from a bin edge just
-    before a critical angle (:func:`_exit_breakpoints`), and, for a thin layer not denser than
-    ``n_below``, toward where the viewer's cosine in it vanishes
-    (:func:`_thin_breakpoints`).
+    :func:`single_scatter_brdf_table`), into pieces graded toward the horizon or a
+    critical angle, and, for any index, from a bin edge just before a critical angle
+    (:func:`_exit_breakpoints`), and, for a thin layer not denser than ``n_below``,
+    toward where the viewer's cosine in it vanishes (:func:`_thin_breakpoints`).
     Zeros for a semi-infinite stack. Evaluated as :func:`single_scatter_brdf_table` is.
 
     Parameters
