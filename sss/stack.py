@@ -36,13 +36,18 @@ N_MAX = 100.0
 _N_RANGE = f"[{N_MIN:g}, {N_MAX:g}]"
 
 
+def _simulable_index(x: float) -> bool:
+    """Whether ``x`` lies in ``[N_MIN, N_MAX]``."""
+    return N_MIN <= x <= N_MAX
+
+
 def _index_range(stored: bool) -> tuple[str, Callable[[float], bool]]:
     """The allowed indices, as text and as a test: ``[N_MIN, N_MAX]``, or any positive
     finite index for a stack read back from a result file (``stored``; files written
     before the range was set may hold others)."""
     if stored:
         return "(0, inf)", lambda x: 0.0 < x < math.inf
-    return _N_RANGE, lambda x: N_MIN <= x <= N_MAX
+    return _N_RANGE, _simulable_index
 
 
 def _where(index: int | None) -> str:
@@ -264,7 +269,7 @@ class Stack:
                 lay = Layer.from_mapping(lay, index=i)
             elif not isinstance(lay, Layer):
                 raise ValueError(f"layer {i}: expected a Layer or a mapping, got {type(lay)}")
-            if not stored and not N_MIN <= lay.n <= N_MAX:  # a layer read from a file
+            if not stored and not _simulable_index(lay.n):  # a layer read from a file
                 raise ValueError(f"layer {i}: n = {lay.n} outside allowed range {_N_RANGE}")
             if lay.semi_infinite and i != len(layers) - 1:
                 raise ValueError(
@@ -290,17 +295,13 @@ class Stack:
         """Raise ValueError unless every index lies in ``[N_MIN, N_MAX]``, where the
         kernel's and the analytic module's factors are finite (a stack read back from a
         result file, ``stored=True``, may hold others)."""
-        for key, x in (("n_above", self.n_above), ("n_below", self.n_below)):
-            if not N_MIN <= x <= N_MAX:
+        indices = [("n_above", self.n_above), ("n_below", self.n_below)]
+        indices += [(f"layer {i}: n", lay.n) for i, lay in enumerate(self.layers)]
+        for key, x in indices:
+            if not _simulable_index(x):
                 raise ValueError(
                     f"{key} = {x} outside allowed range {_N_RANGE} for a simulation (a stack "
                     "read from a result file written before the range may hold it)"
-                )
-        for i, lay in enumerate(self.layers):
-            if not N_MIN <= lay.n <= N_MAX:
-                raise ValueError(
-                    f"layer {i}: n = {lay.n} outside allowed range {_N_RANGE} for a simulation "
-                    "(a stack read from a result file written before the range may hold it)"
                 )
 
     @property
