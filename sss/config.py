@@ -1730,11 +1730,11 @@ def _check_diffusion(cases: Sequence[Case], tolerance: float, problems: _Problem
     from .auto import simplify
     from .diffusion import validity
 
-    failures: dict[str, list[Case]] = {}
+    failures: dict[str, list[tuple[int, str]]] = {}
     for case in cases:
         ok, why = validity(simplify(case.stack, tolerance)[0])
         if not ok:
-            failures.setdefault(why, []).append(case)
+            failures.setdefault(why, []).append((case.index, case.label))
     allowed = (
         'scenes in the range of the diffusion model (sss.diffusion.validity), or method = "auto" '
         '(which falls back to Monte Carlo) or "monte-carlo"'
@@ -1746,13 +1746,7 @@ def _check_diffusion(cases: Sequence[Case], tolerance: float, problems: _Problem
                 "simulation.method", f"... and {more} more kinds of case outside it", allowed
             )
             break
-        if len(cases) == 1 and not where[0].params:
-            which = ""
-        elif len(where) == 1:
-            which = f" in case {where[0].index} ({where[0].label})"
-        else:
-            idx = ", ".join(str(c.index) for c in where[:5]) + (", ..." if len(where) > 5 else "")
-            which = f" in cases {idx} ({len(where)} cases, first: {where[0].label})"
+        which = "" if len(cases) == 1 and not cases[0].params else f" in {_which_cases(where)}"
         problems.add(
             "simulation.method", f'"diffusion" is outside its range{which}: {why}', allowed
         )
@@ -1803,13 +1797,17 @@ def _make_cases(
         if shown == _MAX_CASE_PROBLEMS:
             problems.add("sweep", f"... and {len(failures) - shown} more kinds of invalid case")
             break
-        if len(where) == 1:
-            key = f"sweep case {where[0][0]} ({where[0][1]})"
-        else:
-            idx = ", ".join(str(i) for i, _ in where[:5]) + (", ..." if len(where) > 5 else "")
-            key = f"sweep cases {idx} ({len(where)} cases, first: {where[0][1]})"
-        problems.add(key, msg)
+        problems.add(f"sweep {_which_cases(where)}", msg)
     return cases
+
+
+def _which_cases(where: Sequence[tuple[int, str]]) -> str:
+    """``case I (LABEL)``, or ``cases I, J, ... (N cases, first: LABEL)`` for several, of
+    cases ``(index, label)`` that share a problem (the first five indices)."""
+    if len(where) == 1:
+        return f"case {where[0][0]} ({where[0][1]})"
+    idx = ", ".join(str(i) for i, _ in where[:5]) + (", ..." if len(where) > 5 else "")
+    return f"cases {idx} ({len(where)} cases, first: {where[0][1]})"
 
 
 # ----------------------------------------------------------------------------------------------
