@@ -323,6 +323,14 @@ WORKER_CHECK_S = 1.0
 LOCAL_WORKER_TIMEOUT_S = 60.0
 
 
+def _timeout_errors() -> tuple[type[BaseException], ...]:
+    """What a Dask call that ran out of time raises: asyncio's timeout is the built-in
+    TimeoutError from Python 3.11 on, not before."""
+    import asyncio
+
+    return (TimeoutError, asyncio.TimeoutError)
+
+
 class SchedulerError(RuntimeError):
     """A Dask scheduler that cannot run jobs: it does not answer, or no worker joins it."""
 
@@ -460,8 +468,7 @@ class DaskExecutor:
 
         from dask.distributed import Client
 
-        # asyncio's timeout is the built-in TimeoutError from Python 3.11 on, not before
-        timeouts = (OSError, TimeoutError, asyncio.TimeoutError)
+        timeouts = (OSError, *_timeout_errors())
         t0 = time.monotonic()
         try:
             # in a thread of its own (also when the caller's thread runs an event loop), a
@@ -594,13 +601,11 @@ class DaskExecutor:
         """The cluster's workers (0 when the scheduler does not answer within
         ``timeout``), or None when the connection is gone (a lost scheduler: its
         cancelled jobs then end the run)."""
-        import asyncio
-
         if self.client.status != "running":
             return None
         try:  # Client.nthreads() has no timeout: a stopped scheduler would block it
             ncores = self.client.sync(self.client.scheduler.ncores, callback_timeout=self._timeout)
-        except (TimeoutError, asyncio.TimeoutError):
+        except _timeout_errors():
             return 0
         except Exception:  # noqa: BLE001 (a lost scheduler; reported by the jobs)
             return None
