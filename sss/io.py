@@ -143,6 +143,8 @@ _CHUNK_BYTES = 512 << 10
 #: room to spare), and the smallest heap collection (:func:`_text_bytes`).
 _HEAP_ITEM = 32
 _HEAP_COLLECTION = 4096
+#: Bytes of a string element in a dataset: its reference to the global heap.
+_STR_REF = 16
 #: Most buffers of one ``os.writev`` here (0: no writev; the parts are joined first).
 try:
     _IOV_MAX = int(os.sysconf("SC_IOV_MAX")) if hasattr(os, "writev") else 0
@@ -479,7 +481,7 @@ def _chunk_need(ds: h5py.Dataset, rows: Iterable[tuple[int, int]]) -> int:
     to the end of the file), so each counts its deflated size at most. A chunk that
     several spans fall in counts once. Strings count as their heap references (16 bytes
     an element; the text is counted apart, :func:`_text_bytes`)."""
-    item = 16 if ds.dtype.kind == "O" else ds.dtype.itemsize
+    item = _STR_REF if ds.dtype.kind == "O" else ds.dtype.itemsize
     chunks = ds.chunks
     if chunks is None:  # contiguous: one block, given its disk space at the first write
         return math.prod(ds.shape) * item if ds.id.get_offset() is None else 0
@@ -2216,7 +2218,7 @@ class ResultWriter:
         for name, rows in spans.items():
             need += _chunk_need(handles[name], rows)
         for path, rows in new_spans.items():  # as _ensure_variable will make them
-            itemsize = 16 if self._param_spec(path).kind == "str" else 8
+            itemsize = _STR_REF if self._param_spec(path).kind == "str" else 8
             (per,), _ = _chunking(self.n_cases, (), itemsize)
             need += len(_chunk_ids(per, rows)) * per * itemsize + (2 << 10)
         need += _text_bytes(batches.values())
