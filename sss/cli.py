@@ -86,7 +86,7 @@ def _integer(name: str, text: str, allowed: str) -> int:
     except ValueError:
         pass
     exact = None  # exactly an integer as written (2**62 - 1 as a float would be rounded)
-    if _FLOAT_TEXT.fullmatch(t) and len(t.lstrip("+-").lstrip("0")) <= 100:
+    if _FLOAT_TEXT.fullmatch(t) and len(digits) <= 100:
         exact = decimal.Decimal(t)
     if exact is not None and exact == exact.to_integral_value():
         if exact == 0:
