@@ -467,6 +467,7 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
 
     from .executor import DaskExecutor, InProcessExecutor
     from .io import ResultWriter
+    from .kernel import KERNEL_REVISION
     from .plot import plot_brdf, summary_table
 
     sim = plan.simulation
@@ -483,9 +484,16 @@ def _run(args, plan, out: Path, prog: _Progress | None = None) -> int:
         if todo:
             print(f"resuming {out}: {len(done)} of {len(plan.cases)} case(s) already done")
         else:
+            older = writer.kept_revision
+            walk = (
+                ""
+                if older is None
+                else f" by revision {older} of the photon walk (this sss runs revision "
+                f"{KERNEL_REVISION})"
+            )
             print(
-                f"nothing to compute: all {len(plan.cases)} case(s) already done in {out} "
-                "(--overwrite computes them again)"
+                f"nothing to compute: all {len(plan.cases)} case(s) already done in {out}"
+                f"{walk} (--overwrite computes them again)"
             )
     threads = args.workers if args.scheduler is None and args.workers else sim.threads
     if sim.method != "monte-carlo":  # cheap models, or auto: per case, in this process

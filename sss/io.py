@@ -1851,6 +1851,14 @@ class ResultWriter:
         """Indices of the finished cases (in the main file or in the journal)."""
         return self._in_main | self._pending
 
+    @property
+    def kept_revision(self) -> int | None:
+        """The walk revision of a complete existing file that another revision of sss
+        computed (it is kept as it is, and commits to it are refused); None otherwise,
+        i.e. when the file is of this revision (:data:`sss.kernel.KERNEL_REVISION`),
+        new, or written over (``overwrite``)."""
+        return self._other_revision
+
     def commit(
         self,
         case_index: int,

@@ -237,6 +237,30 @@ def test_out_directory_that_cannot_be_created_exits_2(tmp_path, monkeypatch, cap
     assert "Traceback" not in err and not (tmp_path / "locked").exists()
 
 
+def test_a_finished_file_of_an_older_walk_says_so(tmp_path):
+    """Rerunning a finished command on a file that an older revision of the walk computed
+    keeps the file byte for byte (nothing to compute), and the message says whose numbers
+    it holds, with the way to recompute them."""
+    import h5py
+
+    from sss.kernel import KERNEL_REVISION
+
+    cfg = _write(tmp_path, SMALL)
+    out = tmp_path / "small.h5"
+    assert _cli(str(cfg), "--out", str(out), "--quiet").returncode == 0
+    with h5py.File(out, "r+") as f:
+        f.attrs["kernel_revision"] = np.int64(KERNEL_REVISION - 1)
+    before = out.read_bytes()
+    p = _cli(str(cfg), "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    assert (
+        f"nothing to compute: all 1 case(s) already done in {out} by revision "
+        f"{KERNEL_REVISION - 1} of the photon walk (this sss runs revision {KERNEL_REVISION}) "
+        "(--overwrite computes them again)"
+    ) in p.stdout
+    assert out.read_bytes() == before
+
+
 def test_missing_config_exits_2(tmp_path):
     p = _cli(str(tmp_path / "nope.toml"))
     assert p.returncode == 2 and "cannot read" in p.stderr and "Traceback" not in p.stderr
@@ -254,6 +278,7 @@ def test_run_resume_conflict_and_overwrite(tmp_path):
     p = _cli(str(cfg), "--out", str(out))
     assert p.returncode == 0 and "2 of 2" not in p.stdout
     assert "nothing to compute: all 1 case(s) already done" in p.stdout
+    assert "revision" not in p.stdout
     assert f"kept {out}" in p.stdout
     # a different config is refused, not mixed in; the message names what differs
     p = _cli(str(cfg), "--out", str(out), "--seed", "99")
