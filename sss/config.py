@@ -1242,14 +1242,31 @@ def _long_integer() -> tuple[str, str]:
     )
 
 
+# The tokens of TOML text that may hold digits: strings (multi-line ones first, so that
+# their opening quotes are not read as an empty string), comments and digit runs. A run
+# inside a string or a comment is matched as part of it, never on its own.
+_TOML_TOKEN = re.compile(
+    "|".join(
+        (
+            r'"""(?:[^"\\]|\\.|"(?!""))*"""',  # multi-line basic string
+            r"'''(?:[^']|'(?!''))*'''",  # multi-line literal string
+            r'"(?:[^"\\\n]|\\.)*"',  # basic string
+            r"'[^'\n]*'",  # literal string
+            r"#[^\n]*",  # comment
+            r"[0-9][0-9_]*",  # digits
+        )
+    ),
+    re.DOTALL,
+)
+
+
 def _long_integer_line(text: str) -> int | None:
     """The line of the first integer over :data:`_INT_DIGITS` digits in ``text`` outside
-    comments, if any (a ``#`` inside a string ends the search of its line early)."""
-    for number, line in enumerate(text.splitlines(), start=1):
-        code = line.split("#", 1)[0]
-        for m in re.finditer(r"[0-9][0-9_]*", code):
-            if len(m.group().replace("_", "")) > _INT_DIGITS:
-                return number
+    strings and comments, if any."""
+    for m in _TOML_TOKEN.finditer(text):
+        run = m.group()
+        if run[0].isdigit() and len(run.replace("_", "")) > _INT_DIGITS:
+            return text.count("\n", 0, m.start()) + 1
     return None
 
 

@@ -1150,6 +1150,12 @@ def test_integer_over_the_digit_limit_is_a_problem(tmp_path):
     # the line of the integer, not of a comment of digits before it
     text = f"# {big}\n" + edit("photons = 1000", f"photons = {big}")
     assert problems_of(tmp_path, text) == [f"{tmp_path / 'case.toml'}: line 3: {expected}"]
+    # nor of digits in strings, and a "#" in a string does not hide the rest of its line
+    last = f'values = ["#", {big}]'
+    strings = f'note = "{big}"\ntext = """\n{big}\n"""\nlit = \'{big}\'\n' + last
+    text = edit("photons = 1000", "photons = 1000\n" + strings)
+    line = text.splitlines().index(last) + 1
+    assert problems_of(tmp_path, text) == [f"{tmp_path / 'case.toml'}: line {line}: {expected}"]
 
 
 def test_a_layer_index_of_thousands_of_digits_is_a_problem(tmp_path):
