@@ -409,13 +409,14 @@ def solve(
         )
         btdf = np.zeros_like(brdf)
         if not scene.semi_infinite:
-            # the slab's transmission, spread like its reflection over the lower hemisphere
-            tot = diffusion.dipole_slab(scene, np.asarray(angles))
-            r = np.atleast_1d(tot.R_diffuse)
-            t = np.atleast_1d(tot.T_diffuse)
-            scale = np.where(r > 0, t / np.where(r > 0, r, 1.0), 0.0)
-            btdf = brdf * scale[:, None, None]
-            info["btdf"] = "diffusion BTDF shaped like the BRDF, scaled to the slab's T_diffuse"
+            # the slab's T_diffuse leaving through the bottom interface (n -> n_below)
+            btdf = analytic.bin_average(
+                lambda ti, to, ph: diffusion.dipole_btdf(scene, ti, to, ph), angles, te, pe
+            )
+            info["btdf"] = (
+                "diffusion BTDF: the slab's T_diffuse in the exit lobe 1 - F(theta_o) of the "
+                "bottom interface (sss.diffusion.dipole_btdf)"
+            )
     return analytic_result(
         scene, angles, theta_o_bins, phi_bins, max_order, choice.method, brdf, btdf, info
     )

@@ -187,6 +187,7 @@ __all__ = [
     "validity",
     "dipole_reflectance",
     "dipole_brdf",
+    "dipole_btdf",
     "dipole_slab",
 ]
 
@@ -825,6 +826,19 @@ def dipole_brdf(
         Outside the model's range (:func:`validity`) or for a non-finite input.
     """
     med = _reduce(stack)
+    ti, to = _lobe_angles(theta_i, theta_o, phi)
+    r_d = np.asarray(
+        dipole_slab(stack, ti, source_depth=source_depth, fdr_method=fdr_method).R_diffuse
+    )
+    out = r_d * _exit_lobe(to, med.n_above, med.n)
+    _finite("dipole_brdf", out)
+    return _shaped(np.asarray(out, dtype=np.float64))
+
+
+def _lobe_angles(
+    theta_i: ArrayLike, theta_o: ArrayLike, phi: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Checked ``theta_i``, ``theta_o`` (degrees), broadcast with the (unused) ``phi``."""
     ti = _check_theta("theta_i", theta_i)
     to = _check_theta("theta_o", theta_o)
     try:
@@ -833,13 +847,77 @@ def dipole_brdf(
         raise ModelRangeError(f"phi must be a finite number of degrees, got {phi!r}") from None
     if not np.all(np.isfinite(ph)):
         raise ModelRangeError("phi must be finite (degrees)")
-    ti, to, ph = np.broadcast_arrays(ti, to, ph)
-    r_d = np.asarray(
-        dipole_slab(stack, ti, source_depth=source_depth, fdr_method=fdr_method).R_diffuse
-    )
-    cos_o = np.clip(np.cos(np.radians(to)), 0.0, 1.0)
-    t_out = 1.0 - np.asarray(reflectance(cos_o, med.n_above, med.n), dtype=np.float64)
-    c_norm = 1.0 - _hemispherical_reflectance(med.n_above, med.n)
-    out = r_d * t_out / (np.pi * c_norm)
-    _finite("dipole_brdf", out)
+    ti, to, _ = np.broadcast_arrays(ti, to, ph)
+    return ti, to
+
+
+def _exit_lobe(theta_o: NDArray[np.float64], n_out: float, n: float) -> NDArray[np.float64]:
+    """``(1 - F(theta_o)) / (pi C)`` in 1/sr: the diffusion exit lobe into ``n_out``.
+
+    ``F`` is the Fresnel reflectance between the outside medium ``n_out`` and the layer
+    ``n``, ``C = 1 - 2 int_0^1 F mu dmu``, so that the lobe's integral of ``cos dw`` over
+    the hemisphere is 1 (see :func:`dipole_brdf`).
+    """
+    cos_o = np.clip(np.cos(np.radians(theta_o)), 0.0, 1.0)
+    t_out = 1.0 - np.asarray(reflectance(cos_o, n_out, n), dtype=np.float64)
+    return t_out / (np.pi * (1.0 - _hemispherical_reflectance(n_out, n)))
+
+
+def dipole_btdf(
+    stack: Stack,
+    theta_i: ArrayLike,
+    theta_o: ArrayLike,
+    phi: ArrayLike = 0.0,
+    *,
+    source_depth: SourceDepth = "refracted",
+    fdr_method: FdrMethod = "exact",
+) -> NDArray[np.float64] | float:
+    """Diffuse BTDF implied by the diffusion model of a finite slab, in 1/sr.
+
+    .. math::
+
+        f_t(\\theta_i, \\theta_o) = T_{diffuse}(\\theta_i) \\,
+        \\frac{1 - F_b(\\theta_o)}{\\pi C_b}, \\qquad
+        C_b = 2 \\int_0^1 \\big(1 - F_b(\\mu)\\big) \\mu \\, d\\mu,
+
+    the counterpart of :func:`dipole_brdf` at the *bottom* interface: ``F_b`` is the
+    Fresnel reflectance between ``n_below`` and the layer ``n`` (``theta_o`` is the polar
+    angle in the medium below, from the downward normal), ``T_diffuse`` the slab's diffuse
+    transmittance (:func:`dipole_slab`). The radiance just inside the bottom is isotropic
+    to leading order, so the transmitted radiance has the shape ``1 - F_b(theta_o)``; the
+    ``1/(pi C_b)`` makes ``int f_t cos(theta_o) dw_o = T_diffuse(theta_i)``. An
+    index-matched bottom (``n_below = n``) gives the Lambertian ``T_diffuse / pi``. A
+    semi-infinite stack transmits nothing (0).
+
+    Parameters
+    ----------
+    stack : Stack
+        As for :func:`dipole_slab`.
+    theta_i, theta_o : array_like
+        Polar angles of the light (above) and of the viewer (below), degrees in [0, 90].
+    phi : array_like
+        Relative azimuth in degrees (finite; the model does not depend on it).
+    source_depth, fdr_method
+        As for :func:`dipole_slab`.
+
+    Returns
+    -------
+    float or numpy.ndarray
+        BTDF in 1/sr, the broadcast shape of the angle arguments.
+
+    Raises
+    ------
+    ModelRangeError
+        Outside the model's range (:func:`validity`) or for a non-finite input.
+    """
+    med = _reduce(stack)
+    ti, to = _lobe_angles(theta_i, theta_o, phi)
+    if med.semi_infinite:
+        out = np.zeros(ti.shape)
+    else:
+        t_d = np.asarray(
+            dipole_slab(stack, ti, source_depth=source_depth, fdr_method=fdr_method).T_diffuse
+        )
+        out = t_d * _exit_lobe(to, med.n_below, med.n)
+    _finite("dipole_btdf", out)
     return _shaped(np.asarray(out, dtype=np.float64))

@@ -421,6 +421,39 @@ def test_brdf_broadcast_shape():
     assert isinstance(df.dipole_brdf(st, 0.0, 0.0), float)
 
 
+@pytest.mark.parametrize("n,n_below", [(1.4, 1.0), (1.4, 1.33), (1.4, 1.6), (1.0, 1.5)])
+def test_btdf_hemispherical_integral_is_slab_transmittance(n, n_below):
+    """int f_t cos dw over the lower hemisphere is T_diffuse of dipole_slab (the 1/(pi C_b)
+    normalization, C_b from the bottom interface n -> n_below), by adaptive quadrature split
+    at the critical angle of the medium below."""
+    st = slab(6.0, 0.97, g=0.2, n=n, n_below=n_below)
+    pts = [math.asin(n / n_below)] if n_below > n else None
+    for theta_i in (0.0, 40.0, 75.0):
+        got, _ = quad(
+            lambda th, t=theta_i: 2.0 * math.pi * df.dipole_btdf(st, t, math.degrees(th))
+            * math.cos(th) * math.sin(th),
+            0.0, 0.5 * math.pi, points=pts, epsabs=1e-13, epsrel=1e-12, limit=200,
+        )  # fmt: skip
+        assert got == pytest.approx(df.dipole_slab(st, theta_i).T_diffuse, rel=1e-10)
+
+
+def test_btdf_uses_the_bottom_interface():
+    """The transmitted lobe is 1 - F(theta_o) of the interface n -> n_below, not the top's:
+    an index-matched bottom under a refractive top is Lambertian, T_diffuse / pi."""
+    st = slab(6.0, 0.97, n=1.4, n_above=1.0, n_below=1.4)
+    to = np.array([0.0, 45.0, 80.0, 89.0])
+    t_d = df.dipole_slab(st, 30.0).T_diffuse
+    np.testing.assert_allclose(df.dipole_btdf(st, 30.0, to), t_d / math.pi, rtol=1e-13)
+    # a refractive bottom: (1 - F_b) / (pi C_b), C_b = eta^2 (1 - F_dr(eta)), eta = n / n_below
+    st2 = slab(6.0, 0.97, n=1.4, n_above=1.4, n_below=1.0)
+    c_b = 1.4**2 * (1.0 - df.diffuse_fresnel_reflectance(1.4))
+    t_b = 1.0 - np.asarray(reflectance(np.cos(np.radians(to)), 1.0, 1.4))
+    expected = df.dipole_slab(st2, 30.0).T_diffuse * t_b / (math.pi * c_b)
+    np.testing.assert_allclose(df.dipole_btdf(st2, 30.0, to), expected, rtol=1e-13)
+    # a semi-infinite medium transmits nothing
+    assert df.dipole_btdf(slab(INF, 0.97, n=1.4), 0.0, 30.0) == 0.0
+
+
 # ---------------------------------------------------------------------------------------
 # Range and refusals
 # ---------------------------------------------------------------------------------------
