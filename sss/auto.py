@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .stack import Layer, Stack
 
@@ -62,8 +63,29 @@ def _transmission_bound(layer: Layer) -> float:
     return TRANSMISSION_SAFETY * math.exp(-min(1.0, sigma) * tau)
 
 
-def simplify(stack: Stack, tolerance: float) -> tuple[Stack, list[str]]:
+def _single_reflectance(stack: Stack, angles: list[float]) -> np.ndarray:
+    """Direct single-scattering reflectance of ``stack`` at each incident angle
+    (dimensionless): the exact bin averages of :func:`sss.analytic.single_scatter_brdf_table`
+    times the bins' projected solid angles, summed over the hemisphere."""
+    from . import analytic
+
+    te = np.linspace(0.0, 90.0, 7)  # the bin averages are exact: any bins give the sum
+    pe = np.linspace(0.0, 180.0, 4)
+    table = analytic.single_scatter_brdf_table(stack, angles, te, pe)
+    return np.sum(table * analytic.omega_perp(te, pe)[None], axis=(1, 2))
+
+
+def simplify(stack: Stack, tolerance: float, theta_i: ArrayLike = 0.0) -> tuple[Stack, list[str]]:
     """A scene no bigger than the accuracy needs, and what was changed.
+
+    A thin index-matched layer is dropped only when the exact direct single-scattering
+    reflectance (:mod:`sss.analytic`) at every ``theta_i`` changes by at most
+    :data:`NEGLIGIBLE_SHARE` of the tolerance, *relative* to that of the scene without
+    it: this reflectance carries the layer's own scattering (first order in its depth)
+    and its attenuation of the light that crosses it. Its optical depth alone would bound
+    only the absolute change: a bright film on a dark base can hold most of a small
+    reflectance (a film of depth 0.004 and albedo 0.99 on a base of albedo 0.05 held 20 %
+    of it, at a tolerance of 5 %).
 
     Parameters
     ----------
@@ -71,6 +93,8 @@ def simplify(stack: Stack, tolerance: float) -> tuple[Stack, list[str]]:
         The scene.
     tolerance : float
         Relative accuracy asked for, in (0, 1).
+    theta_i : float or sequence of float, optional
+        Incident polar angles the scene is run at, degrees in [0, 90].
 
     Returns
     -------
@@ -93,18 +117,26 @@ def simplify(stack: Stack, tolerance: float) -> tuple[Stack, list[str]]:
             notes.append(f"merged layer {i} into the identical layer above it")
         else:
             merged.append(lay)
-    # 2. drop index-matched layers of negligible optical depth
+    # 2. drop index-matched layers of negligible optical depth and effect
+    angles = [float(t) for t in np.atleast_1d(np.asarray(theta_i, dtype=np.float64))]
     kept: list[Layer] = []
     for i, lay in enumerate(merged):
         above = kept[-1].n if kept else stack.n_above
         below = merged[i + 1].n if i + 1 < len(merged) else stack.n_below
         matched = lay.n == above or lay.n == below  # its interfaces then stay the same
+        rest = kept + merged[i + 1 :]
         if (
-            len(merged) > 1
+            rest
             and not lay.semi_infinite
             and matched
             and lay.optical_depth <= NEGLIGIBLE_SHARE * tolerance
         ):
+            ambient = {"n_above": stack.n_above, "n_below": stack.n_below}
+            r_with = _single_reflectance(Stack(kept + merged[i:], **ambient), angles)
+            r_without = _single_reflectance(Stack(rest, **ambient), angles)
+            if np.any(np.abs(r_with - r_without) > NEGLIGIBLE_SHARE * tolerance * r_without):
+                kept.append(lay)
+                continue
             notes.append(
                 f"dropped index-matched layer {lay.name or i} of optical depth "
                 f"{lay.optical_depth:.3g} (< {NEGLIGIBLE_SHARE * tolerance:.3g})"
@@ -187,7 +219,7 @@ def choose(stack: Stack, theta_i, tolerance: float, stability_map=None) -> Choic
     if not 0.0 < tolerance < 1.0:
         raise ValueError(f"tolerance = {tolerance!r} outside allowed range (0, 1)")
     smap = stability.packaged_map() if stability_map is None else stability_map
-    scene, notes = simplify(stack, tolerance)
+    scene, notes = simplify(stack, tolerance, theta_i)
     angles = [float(t) for t in np.atleast_1d(theta_i)]
     est: dict = {}
     for method in stability.METHODS:
@@ -371,7 +403,7 @@ def solve(
     if method == "auto":
         choice = choose(stack, theta_i, tolerance, stability_map)
     else:
-        scene, notes = simplify(stack, tolerance)
+        scene, notes = simplify(stack, tolerance, theta_i)
         choice = Choice(method, f"method {method!r} requested", scene, notes, {})
     scene = choice.stack
     info = {

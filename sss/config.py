@@ -1639,7 +1639,10 @@ def _build_plan(
             _check_next_event(cases, problems)
         if sim.get("method") == "diffusion":
             _check_diffusion(
-                cases, sim.get("tolerance", _SPECS["simulation"]["tolerance"].default), problems
+                cases,
+                sim.get("tolerance", _SPECS["simulation"]["tolerance"].default),
+                sim.get("theta_i", _SPECS["simulation"]["theta_i"].default),
+                problems,
             )
 
     if problems.items:
@@ -1735,7 +1738,9 @@ def _check_next_event(cases: Sequence[Case], problems: _Problems) -> None:
     )
 
 
-def _check_diffusion(cases: Sequence[Case], tolerance: float, problems: _Problems) -> None:
+def _check_diffusion(
+    cases: Sequence[Case], tolerance: float, theta_i: Sequence[float], problems: _Problems
+) -> None:
     """A forced ``method = "diffusion"`` needs every case inside the model's range.
 
     The check is the run's own (:func:`sss.auto.solve`: :func:`sss.diffusion.validity` of
@@ -1749,7 +1754,7 @@ def _check_diffusion(cases: Sequence[Case], tolerance: float, problems: _Problem
 
     failures: dict[str, list[tuple[int, str]]] = {}
     for case in cases:
-        ok, why = validity(simplify(case.stack, tolerance)[0])
+        ok, why = validity(simplify(case.stack, tolerance, theta_i)[0])
         if not ok:
             failures.setdefault(why, []).append((case.index, case.label))
     allowed = (

@@ -121,6 +121,28 @@ def test_simplify_merges_drops_and_truncates():
     assert simplify(plain, 0.01) == (plain, [])
 
 
+def test_a_thin_bright_film_on_a_dark_base_is_not_dropped():
+    """A matched layer thinner than 0.1 tolerance can still hold much of a small
+    reflectance: a film of depth 0.004 and albedo 0.99 on a base of albedo 0.05 (n = 1)
+    was dropped at a 5 % tolerance, which lowers R_diffuse by about 20 % (shown here by
+    Monte Carlo, beyond 5 standard errors of the difference and above 0.1 tolerance)."""
+    from sss.auto import NEGLIGIBLE_SHARE
+    from sss.engine import simulate
+
+    tol = 0.05
+    film = Layer(optical_depth=0.004, albedo=0.99, g=0.0, n=1.0, name="film")
+    base = Layer(optical_depth=math.inf, albedo=0.05, g=0.0, n=1.0, name="base")
+    full, bare = Stack([film, base]), Stack([base])
+    assert film.optical_depth <= NEGLIGIBLE_SHARE * tol  # a drop candidate by depth
+    for angles in ([0.0], [0.0, 60.0]):
+        assert simplify(full, tol, angles) == (full, [])
+    r_full = simulate(full, [0.0], 100_000, 7, **BINS)
+    r_bare = simulate(bare, [0.0], 100_000, 7, **BINS)
+    diff = r_full.R_diffuse[0] - r_bare.R_diffuse[0]
+    se = math.hypot(r_full.R_diffuse_stderr[0], r_bare.R_diffuse_stderr[0])
+    assert diff > 5.0 * se and diff > NEGLIGIBLE_SHARE * tol * r_bare.R_diffuse[0]
+
+
 def test_simplification_does_not_change_the_answer_beyond_tolerance():
     """The truncated stack (opaque layer -> semi-infinite) against the full one."""
     full = Stack([Layer(optical_depth=1.0, albedo=0.9, g=0.5, n=1.4),
