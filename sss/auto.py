@@ -51,16 +51,23 @@ def _same_medium(a: Layer, b: Layer) -> bool:
 def _transmission_bound(layer: Layer) -> float:
     """Rough upper estimate of a finite layer's total transmittance (dimensionless).
 
-    Unscattered light falls as ``exp(-tau)``; diffuse light in a thick layer as
-    ``exp(-sigma_tr tau)`` with ``sigma_tr = sqrt(3 (1 - a)(1 - a g))`` in optical units
-    (diffusion theory). The larger of the two, times :data:`TRANSMISSION_SAFETY`, stands
-    for the transmittance; non-absorbing layers (``a = 1``) never qualify.
+    Diffuse light in a thick layer falls as ``exp(-sigma_tr tau)`` with
+    ``sigma_tr = sqrt(3 (1 - a)(1 - a g))`` in optical units (diffusion theory). Light
+    that goes on nearly forward falls as ``exp(-(1 - a g^2) tau)``: the extinction of the
+    delta-scaled medium, in which the share ``g^2`` of the scatterings that keep their
+    direction counts as none (``exp(-tau)``, the unscattered light, for ``g = 0``; it
+    tends to the exact upper bound ``exp(-(1 - a) tau)`` of absorption along the
+    shortest path as ``|g| -> 1``). The slower of the two, times
+    :data:`TRANSMISSION_SAFETY`, stands for the transmittance; non-absorbing layers
+    (``a = 1``) never qualify. (With ``exp(-tau)`` in place of the second, a layer with
+    ``a = 0.3, g = 0.95, tau = 10`` was said to transmit less than 4.5e-4; it transmits
+    6.4e-4.)
     """
     tau, a, g = layer.optical_depth, layer.albedo, layer.g
     if a >= 1.0:
         return math.inf
     sigma = math.sqrt(3.0 * (1.0 - a) * (1.0 - a * g))
-    return TRANSMISSION_SAFETY * math.exp(-min(1.0, sigma) * tau)
+    return TRANSMISSION_SAFETY * math.exp(-min(1.0 - a * g * g, sigma) * tau)
 
 
 def _single_reflectance(stack: Stack, angles: list[float]) -> np.ndarray:

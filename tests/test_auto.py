@@ -143,6 +143,24 @@ def test_a_thin_bright_film_on_a_dark_base_is_not_dropped():
     assert diff > 5.0 * se and diff > NEGLIGIBLE_SHARE * tol * r_bare.R_diffuse[0]
 
 
+def test_an_opaque_layer_transmits_less_than_its_note_says():
+    """The truncation note's bound holds for a forward-scattering absorbing layer
+    (a = 0.3, g = 0.95, tau = 10, its Monte Carlo transmittance about 6e-4): it said
+    "transmits < 4.5e-04" (the unscattered decay exp(-tau) stood for forward light)."""
+    import re
+
+    from sss.engine import simulate
+
+    layer = Layer(optical_depth=10.0, albedo=0.3, g=0.95, n=1.0, name="dark")
+    stack = Stack([layer, Layer(optical_depth=1.0, albedo=0.9, g=0.0, n=1.0)])
+    scene, notes = simplify(stack, 0.1)
+    assert scene.semi_infinite and len(scene) == 1
+    bound = float(re.search(r"transmits < ([0-9.e+-]+)", notes[0]).group(1))
+    res = simulate(Stack([layer]), [0.0], 1_000_000, 11, **BINS)
+    t = res.T_diffuse[0] + res.T_direct[0]
+    assert t + 5.0 * res.T_diffuse_stderr[0] < bound
+
+
 def test_simplification_does_not_change_the_answer_beyond_tolerance():
     """The truncated stack (opaque layer -> semi-infinite) against the full one."""
     full = Stack([Layer(optical_depth=1.0, albedo=0.9, g=0.5, n=1.4),
