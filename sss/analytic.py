@@ -37,6 +37,8 @@ Contents
 from __future__ import annotations
 
 import functools
+import math
+import numbers
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
@@ -108,6 +110,21 @@ def _check_edges(name: str, value: ArrayLike, upper: float) -> NDArray[np.float6
     if np.any(np.diff(x) <= 0.0):
         raise ValueError(f"{name} must be strictly increasing")
     return x
+
+
+def _check_stack(stack: Stack, name: str = "stack") -> None:
+    """ValueError unless ``stack`` is an :class:`sss.Stack` (as :func:`sss.simulate`)."""
+    if not isinstance(stack, Stack):
+        raise ValueError(f"{name} must be an sss.Stack, got {type(stack).__name__}")
+
+
+def _check_count(name: str, value: int, lo: int) -> int:
+    """A whole number ``>= lo`` (an int, or a float or numpy number with an integral value)
+    as an int; ValueError naming ``name`` otherwise (NaN, inf, None, arrays included)."""
+    ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+    if not (ok and math.isfinite(value) and int(value) == value and value >= lo):
+        raise ValueError(f"{name} = {value!r} outside allowed range: integer >= {lo}")
+    return int(value)
 
 
 def _check_albedo(albedo: float) -> float:
@@ -435,6 +452,7 @@ def _single_scatter(
     stack: Stack, theta_i: ArrayLike, theta_o: ArrayLike, phi: ArrayLike, reflect: bool
 ) -> NDArray[np.float64] | float:
     """Checked, broadcast driver of :func:`_point_loop`."""
+    _check_stack(stack)
     ti, to, ph = _prepare(theta_i, theta_o, phi)
     out = np.zeros(ti.size)
     if reflect or not stack.semi_infinite:
@@ -771,9 +789,7 @@ def _check_table_args(
         raise ValueError("theta_i must be a scalar or a 1-D array (degrees)")
     t_edges = _check_edges("theta_o_edges", theta_o_edges, 90.0)
     p_edges = _check_edges("phi_edges", phi_edges, 180.0)
-    if int(n_quad) != n_quad or n_quad < 1:
-        raise ValueError(f"n_quad = {n_quad!r} outside allowed range: integer >= 1")
-    return ti, t_edges, p_edges, int(n_quad)
+    return ti, t_edges, p_edges, _check_count("n_quad", n_quad, 1)
 
 
 def _rule_of(
@@ -1338,6 +1354,7 @@ def single_scatter_brdf_table(
     numpy.ndarray
         Shape ``(T, O, P)``, 1/sr.
     """
+    _check_stack(stack)
     return _tables([stack], theta_i, theta_o_edges, phi_edges, n_quad, (1,))[0, 1]
 
 
@@ -1377,6 +1394,7 @@ def single_scatter_btdf_table(
     numpy.ndarray
         Shape ``(T, O, P)``, 1/sr.
     """
+    _check_stack(stack)
     return _tables([stack], theta_i, theta_o_edges, phi_edges, n_quad, (0,))[0, 0]
 
 
@@ -1453,8 +1471,12 @@ def _tables(
     ``out[C, 2, T, O, P]`` (the sides not asked for, and the BTDF of a semi-infinite
     stack, are zeros).
     """
+    if isinstance(stacks, Stack) or not isinstance(stacks, Sequence):
+        raise ValueError(f"stacks must be a sequence (list) of sss.Stack, got {stacks!r}")
     if not stacks:
         raise ValueError("stacks must hold at least one Stack")
+    for k, stack in enumerate(stacks):
+        _check_stack(stack, f"stacks[{k}]")
     arrays = [s.arrays() for s in stacks]
     if len({a[0].size for a in arrays}) != 1:
         raise ValueError("stacks must all have the same number of layers")
@@ -1586,9 +1608,7 @@ def chandrasekhar_h(
     m = np.asarray(mu, dtype=np.float64)
     if np.any(~((m >= 0.0) & (m <= 1.0))):
         raise ValueError("mu must lie in the allowed range [0, 1]")
-    if int(n_nodes) != n_nodes or n_nodes < 2:
-        raise ValueError(f"n_nodes = {n_nodes!r} outside allowed range: integer >= 2")
-    s, q = _h_terms(m, a, int(n_nodes))
+    s, q = _h_terms(m, a, _check_count("n_nodes", n_nodes, 2))
     return _shaped(1.0 / (s + q))
 
 
@@ -1797,6 +1817,7 @@ def unscattered(
     R_specular, R_direct, T_direct : numpy.ndarray
         Fractions of the incident power, each of shape ``(T,)``.
     """
+    _check_stack(stack)
     ti = np.atleast_1d(_check_theta("theta_i", theta_i))
     if ti.ndim != 1:
         raise ValueError("theta_i must be a scalar or a 1-D array (degrees)")

@@ -95,6 +95,14 @@ def _check_int(name: str, value, lo: int, hi: int | None = None) -> int:
     return v
 
 
+def _check_progress(progress) -> None:
+    """Refuse a ``progress`` that is neither None nor callable (before anything runs)."""
+    if progress is not None and not callable(progress):
+        raise TypeError(
+            f"progress must be None or a callable taking the photons done, got {progress!r}"
+        )
+
+
 def _all_real(values) -> bool:
     """Whether every item is a real number (booleans are not)."""
     return all(isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_)) for v in values)
@@ -116,7 +124,13 @@ def _check_theta_i(theta_i) -> np.ndarray:
             "theta_i must be a number or a flat list of numbers (degrees in [0, 90)), "
             f"got {theta_i!r}"
         )
-    arr = arr.astype(np.float64)
+    try:
+        arr = arr.astype(np.float64)
+    except OverflowError:  # an int beyond the float range (10**400)
+        raise ValueError(
+            "theta_i outside allowed range [0, 90) degrees: it holds an integer beyond the "
+            "float range"
+        ) from None
     if arr.size == 0:
         raise ValueError("theta_i must hold at least one angle (degrees in [0, 90))")
     bad = arr[~((arr >= 0.0) & (arr < 90.0))]
@@ -315,7 +329,7 @@ def plan_run(
         raise ValueError(f"stack must be an sss.Stack, got {type(stack).__name__}")
     stack.check_simulable()
     angles = _check_theta_i(theta_i)
-    if estimator not in ESTIMATORS:
+    if not isinstance(estimator, str) or estimator not in ESTIMATORS:
         raise ValueError(f"estimator = {estimator!r}: allowed {', '.join(ESTIMATORS)}")
     tau, albedo, g, n = stack.arrays()
     extra = {}
@@ -788,6 +802,7 @@ def simulate_to_precision(
         stack, theta_i, max_photons, seed, theta_o_bins, phi_bins, max_order, max_interactions
     )
     threads = check_threads(threads)
+    _check_progress(progress)
     acc: dict = {}
     done = 0  # chunks per angle done
     step = 1
@@ -992,6 +1007,7 @@ def simulate(
         estimator,
     )  # fmt: skip
     threads = check_threads(threads)
+    _check_progress(progress)
     start = time.perf_counter()
     tallies = run_groups(plan, threads=threads, progress=progress)
     return assemble(plan, tallies, time.perf_counter() - start)

@@ -59,8 +59,12 @@ def refracted_cos(cos_i: float, n1: float, n2: float) -> float:
     Returns
     -------
     float
-        ``cos_t = sqrt(1 - (n1/n2)^2 (1 - cos_i^2))``; -1.0 when the radicand is negative.
+        ``cos_t = sqrt(1 - (n1/n2)^2 (1 - cos_i^2))``; -1.0 when the radicand is negative;
+        ``cos_i`` itself for ``n1 == n2`` (the formula would lose it near grazing
+        incidence: ``1 - (1 - cos_i^2)`` is 0 for ``cos_i`` below about 1e-8).
     """
+    if n1 == n2:
+        return cos_i
     eta = n1 / n2
     sin2_t = eta * eta * (1.0 - cos_i * cos_i)
     if sin2_t > 1.0:
@@ -133,7 +137,10 @@ def fresnel_fraction(cos_i: float, eta: float) -> tuple[float, float, float]:
 
 @njit(cache=True, error_model="numpy", fastmath=False)
 def _amplitudes(cos_i: float, cos_t: float, n1: float, n2: float) -> tuple[float, float]:
-    """Fresnel amplitude ratios ``(r_s, r_p)`` for a transmitted cosine ``cos_t >= 0``."""
+    """Fresnel amplitude ratios ``(r_s, r_p)`` for a transmitted cosine ``cos_t >= 0``;
+    0 for matched indices (no interface), also at grazing incidence."""
+    if n1 == n2:
+        return 0.0, 0.0
     a = n1 * cos_i
     b = n2 * cos_t
     c = n2 * cos_i

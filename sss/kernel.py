@@ -67,7 +67,10 @@ CHUNK_SIZE = 4096
 #: 2: directions near the normal are rotated about themselves (:func:`scatter`).
 #: 3: the Henyey-Greenstein density in its cancellation-free form (next-event tallies;
 #: :func:`sss.phase.hg_density`).
-KERNEL_REVISION = 3
+#: 4: a matched top interface passes the incident cosine through unchanged
+#: (:func:`sss.fresnel.refracted_cos`; near grazing incidence the packet had lost it, and
+#: with it all its weight).
+KERNEL_REVISION = 4
 
 #: Russian roulette: packets below this weight survive with probability 1/ROULETTE_M.
 ROULETTE_THRESHOLD = 1e-4

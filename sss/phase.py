@@ -41,6 +41,8 @@ otherwise, which keeps the absolute error of ``cos T`` at a few ulp for every ``
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 from numba import njit
 
@@ -118,8 +120,36 @@ def _sample_loop(xi, g, out):
 
 
 def hg_sample_array(xi: np.ndarray, g: float) -> np.ndarray:
-    """Vectorized :func:`hg_sample` over an array of uniform numbers."""
-    xi = np.ascontiguousarray(xi, dtype=np.float64)
+    """Vectorized :func:`hg_sample` over an array of uniform numbers.
+
+    Parameters
+    ----------
+    xi : array_like
+        Uniform random numbers in [0, 1].
+    g : float
+        Asymmetry parameter in (-1, 1).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``cos T`` in [-1, 1], the shape of ``xi``.
+
+    Raises
+    ------
+    ValueError
+        When a ``xi`` is outside [0, 1] (or NaN) or ``g`` outside (-1, 1), naming it.
+    """
+    if isinstance(g, (bool, np.bool_)) or not isinstance(g, numbers.Real):
+        raise ValueError(f"g must be a number in allowed range (-1, 1), got {g!r}")
+    if not -1.0 < g < 1.0:  # written so that NaN fails too
+        raise ValueError(f"g = {g!r} outside allowed range (-1, 1)")
+    arr = np.asarray(xi)
+    if arr.dtype.kind not in "iuf":
+        raise ValueError(f"xi must be an array of numbers in allowed range [0, 1], got {xi!r}")
+    xi = np.ascontiguousarray(arr, dtype=np.float64)
+    bad = xi[~((xi >= 0.0) & (xi <= 1.0))]
+    if bad.size:
+        raise ValueError(f"xi = {bad[0]!r} outside allowed range [0, 1]")
     out = np.empty(xi.size)
     _sample_loop(xi.ravel(), float(g), out)
     return out.reshape(xi.shape)

@@ -61,7 +61,14 @@ def _real(where: str, name: str, value, allowed: str) -> float:
         raise ValueError(
             f"{where}{name} must be a number in allowed range {allowed}, got {value!r}"
         )
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:  # an int beyond the float range (10**400)
+        size = f"{'-' if value < 0 else ''}1e+{math.floor(math.log10(abs(value)))}"
+        raise ValueError(
+            f"{where}{name} = about {size} outside allowed range {allowed} (beyond the "
+            f"float range, {sys.float_info.max:.4g})"
+        ) from None
     if math.isnan(x):
         raise ValueError(f"{where}{name} = nan outside allowed range {allowed}")
     return x

@@ -870,6 +870,35 @@ def test_table_validation_names_argument(table):
     for bad in (0, 2.5, -3):
         with pytest.raises(ValueError, match=r"n_quad .* allowed range"):
             table(stack, [10.0], te, pe, n_quad=bad)
+    # not a number, or not finite: the same message, not int()'s TypeError/OverflowError
+    for bad in (float("nan"), float("inf"), -float("inf"), None, [4], np.array([4, 5]), "4"):
+        with pytest.raises(ValueError, match=r"n_quad = .* outside allowed range: integer >= 1"):
+            table(stack, [10.0], te, pe, n_quad=bad)
+    np.testing.assert_array_equal(
+        table(stack, [10.0], te, pe, n_quad=np.int64(4)), table(stack, [10.0], te, pe, n_quad=4)
+    )
+
+
+def test_stack_and_node_count_validation_names_argument():
+    """A stack that is not an sss.Stack, and a node count that is NaN, inf or not a number,
+    get a ValueError naming the argument (not an AttributeError or OverflowError)."""
+    te, pe = [0.0, 45.0, 90.0], [0.0, 180.0]
+    for func, args in (
+        (an.single_scatter_brdf, (10.0, 20.0, 0.0)),
+        (an.single_scatter_btdf, (10.0, 20.0, 0.0)),
+        (an.single_scatter_brdf_table, ([10.0], te, pe)),
+        (an.single_scatter_btdf_table, ([10.0], te, pe)),
+        (an.unscattered, ([10.0],)),
+    ):
+        with pytest.raises(ValueError, match=r"^stack must be an sss.Stack, got list"):
+            func([one_layer()], *args)
+    with pytest.raises(ValueError, match=r"^stacks\[1\] must be an sss.Stack, got str"):
+        an.single_scatter_tables([one_layer(), "slab"], [10.0], te, pe)
+    with pytest.raises(ValueError, match=r"^stacks must be a sequence \(list\) of sss.Stack"):
+        an.single_scatter_tables(one_layer(), [10.0], te, pe)
+    for bad in (float("nan"), float("inf"), None, 1, 2.5):
+        with pytest.raises(ValueError, match=r"n_nodes = .* outside allowed range: integer >= 2"):
+            an.chandrasekhar_h(0.5, 0.9, n_nodes=bad)
 
 
 # ---------------------------------------------------------------------------------------

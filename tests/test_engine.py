@@ -476,6 +476,10 @@ GOOD = Stack([Layer(optical_depth=1.0, albedo=0.5)])
         ({"max_interactions": 2**63}, r"max_interactions = 9223372036854775808 outside allowed"),
         ({"max_interactions": 10**30}, r"max_interactions = 10{30} outside allowed range \[1, "),
         ({"stack": "slab"}, r"stack must be an sss.Stack"),
+        ({"theta_i": [0.0, 10**400]}, r"theta_i outside allowed range \[0, 90\) degrees: it "),
+        ({"theta_i": 10**400}, r"theta_i outside allowed range \[0, 90\) degrees: it holds"),
+        ({"estimator": np.array(["binned"])}, r"estimator = array\(\['binned'\].*: allowed"),
+        ({"estimator": np.array([0.5, 0.2])}, r"estimator = array\(\[0.5, 0.2\]\): allowed "),
     ],
 )
 def test_invalid_arguments(kwargs, match):
@@ -483,6 +487,17 @@ def test_invalid_arguments(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         simulate(**args)
+
+
+def test_progress_must_be_callable_before_the_run():
+    """A progress that cannot be called is refused by name before anything runs (it was
+    a bare "'str' object is not callable" from the first batch)."""
+    from sss.engine import simulate_to_precision
+
+    with pytest.raises(TypeError, match=r"progress must be None or a callable .*got 'bar'"):
+        simulate(GOOD, [0.0], 10, 1, progress="bar")
+    with pytest.raises(TypeError, match=r"progress must be None or a callable .*got 3"):
+        simulate_to_precision(GOOD, [0.0], 0.5, 10, 1, progress=3)
 
 
 # ---------------------------------------------------------------------------------------
@@ -607,3 +622,14 @@ def test_photon_limit_keeps_every_chunk_its_own_stream():
     assert plan.n_chunks == 2**32  # streams 0 .. 2**32 - 1, then 2**32 .. for angle 1
     with pytest.raises(ValueError, match=r"max_photons = 0 outside allowed range"):
         engine.simulate_to_precision(GOOD, [0.0], 0.1, 0, 1)
+
+
+def test_grazing_incidence_on_matched_top_keeps_the_weight():
+    """theta_i = 89.9999999 on an index-matched slab: cos_i^2 < 1e-16, and the refracted
+    cosine 1 - (1 - cos_i^2) was 0, so the top interface reflected everything in the kernel
+    (F = 1) while R_specular said 0: the result was all zeros with closure 1."""
+    slab = Stack([Layer(optical_depth=1e-300, albedo=1.0, g=0.0, n=1.0)])
+    res = simulate(slab, [89.9999999, 89.99999], 200, seed=3, theta_o_bins=2, phi_bins=2)
+    np.testing.assert_array_equal(res.R_specular, 0.0)
+    np.testing.assert_array_equal(res.T_direct, 1.0)  # unscattered through the thin slab
+    np.testing.assert_allclose(res.ledger["closure"], 0.0, atol=1e-15)

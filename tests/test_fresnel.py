@@ -90,6 +90,22 @@ def test_matched_index_gives_zero():
         assert math.isnan(seed_fresnel(0.0, 1.0))
 
 
+def test_matched_index_keeps_the_cosine_near_grazing():
+    """n1 == n2 is no interface: the cosine passes unchanged and nothing is reflected, also
+    where 1 - (1 - c^2) rounds to 0 (c below about 1e-8; the kernel's launch lost its
+    whole weight there, and reflectance_sp said 1 where reflectance said 0)."""
+    c = np.array([0.0, 5e-324, 1e-12, math.cos(math.radians(89.9999999)), 1e-7, 0.5, 1.0])
+    for n in (1.0, 1.4):
+        np.testing.assert_array_equal(refracted_cosine(c, n, n), c)
+        r_s, r_p = reflectance_sp(c, n, n)
+        np.testing.assert_array_equal(r_s, 0.0)
+        np.testing.assert_array_equal(r_p, 0.0)
+        for x in c:
+            assert refracted_cos(x, n, n) == x
+            assert fresnel_sp(x, n, n) == (0.0, 0.0)
+            assert fresnel_crossing(x, n, n) == (0.0, x)
+
+
 @pytest.mark.parametrize("mu", MU_VALUES)
 def test_grazing_incidence_gives_one(mu):
     assert reflectance(0.0, 1.0, mu) == 1.0

@@ -359,3 +359,23 @@ def test_stats_chi2_gof_merges_sparse_bins():
     assert res.statistic == pytest.approx(stat, rel=1e-14)
     with pytest.raises(ValueError, match="totals differ"):
         chi2_gof(observed, 2 * expected)
+
+
+def test_sample_array_validates_xi_and_g():
+    """Outside [0, 1] (or NaN) a xi was clamped to a pole, and g = 3, NaN or inf gave
+    cos T = -1 for every xi, silently; a str or None became a number or NaN."""
+    for bad in (1.5, -0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"xi = .* outside allowed range \[0, 1\]"):
+            hg_sample_array(np.array([0.5, bad]), 0.3)
+    for bad in ("0.5", None, ["a"], np.array([True])):
+        with pytest.raises(ValueError, match=r"xi must be an array of numbers in allowed range"):
+            hg_sample_array(bad, 0.3)
+    for bad in (1.0, -1.0, 3, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"g = .* outside allowed range \(-1, 1\)"):
+            hg_sample_array(np.array([0.5]), bad)
+    for bad in ("0.5", None, [0.5], True, 0.5j):
+        with pytest.raises(ValueError, match=r"g must be a number in allowed range \(-1, 1\)"):
+            hg_sample_array(np.array([0.5]), bad)
+    xi = np.array([[0.0, 0.25], [0.75, 1.0]])
+    np.testing.assert_array_equal(hg_sample_array(xi, np.float32(0.5)), hg_sample_array(xi, 0.5))
+    assert hg_sample_array([], 0.5).shape == (0,)

@@ -294,3 +294,14 @@ def test_layers_and_stacks_are_frozen():
     stack = Stack([lay])
     with pytest.raises(dataclasses.FrozenInstanceError):
         stack.n_above = 2.0  # type: ignore[misc]
+
+
+def test_integer_beyond_the_float_range():
+    """An int too large for a float (10**400) is out of range, not an OverflowError."""
+    with pytest.raises(ValueError, match=r"layer 2: thickness = about 1e\+400 outside allowed "):
+        Layer(thickness=10**400, mu_a=1.0, mu_s=1.0, index=2)
+    with pytest.raises(ValueError, match=r"layer: albedo = about -1e\+400 outside allowed range "
+                       r"\[0, 1\] \(beyond the float range"):  # fmt: skip
+        Layer(optical_depth=1.0, albedo=-(10**400))
+    with pytest.raises(ValueError, match=r"n_below = about 1e\+400 outside allowed range \[0.01"):
+        Stack([PHYS], n_below=10**400)
