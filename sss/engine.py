@@ -73,8 +73,9 @@ BATCH_BYTES = 16 << 20
 #: that threads slowed by other work (storing results) do not hold up the others.
 PARALLEL_CHUNKSIZE = 1
 
-#: Default cap on interactions per photon; the weight still alive there is counted
-#: in ``ledger["truncated"]``.
+#: Default cap on events per photon (scatterings and internal reflections: a clear slab
+#: near its critical angle reflects a packet about 1/(1 - F) times); the weight still
+#: alive there is counted in ``ledger["truncated"]``.
 DEFAULT_MAX_INTERACTIONS = 1_000_000
 
 _STREAM_STRIDE = 2**32
@@ -172,7 +173,7 @@ class RunPlan:
     max_order : int
         Scattering-order entries ``K`` (the last collects orders ``>= K``).
     max_interactions : int
-        Cap on interactions per photon.
+        Cap on events per photon: scatterings and internal (Fresnel) reflections.
     tau, albedo, g : numpy.ndarray
         Per layer, ``(L,)``: optical depth (dimensionless, ``inf`` for a semi-infinite
         last layer), single-scattering albedo and Henyey-Greenstein asymmetry
@@ -310,7 +311,8 @@ def plan_run(
         Scattering orders tallied separately, the last collecting ``>= max_order``
         (1..1000).
     max_interactions : int
-        Cap on interactions per photon (>= 1).
+        Cap on events per photon, scatterings and internal (Fresnel) reflections
+        (>= 1).
     estimator : {"binned", "next-event"}
         Table estimator (see :func:`simulate`); ``"next-event"`` needs
         ``|g| <= NEE_MAX_ABS_G`` in every layer and computes the escape tables.
@@ -779,7 +781,8 @@ def simulate_to_precision(
         Numba threads (1..``numba.config.NUMBA_NUM_THREADS``); all cores by default.
         The result does not depend on it.
     max_interactions : int
-        Cap on interactions per photon (>= 1); truncated weight goes to the ledger.
+        Cap on events per photon, scatterings and internal (Fresnel) reflections
+        (>= 1); truncated weight goes to the ledger.
     progress : callable, optional
         Called with the number of photons finished after each parallel batch.
 
@@ -975,7 +978,8 @@ def simulate(
         Numba threads (1..``numba.config.NUMBA_NUM_THREADS``); all cores by default.
         The result does not depend on it.
     max_interactions : int
-        Cap on interactions per photon (>= 1); truncated weight goes to the ledger.
+        Cap on events per photon, scatterings and internal (Fresnel) reflections
+        (>= 1); truncated weight goes to the ledger.
     progress : callable, optional
         Called with the number of photons finished after each parallel batch.
     estimator : {"binned", "next-event"}

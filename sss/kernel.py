@@ -69,7 +69,8 @@ CHUNK_SIZE = 4096
 #: :func:`sss.phase.hg_density`).
 #: 4: a matched top interface passes the incident cosine through unchanged
 #: (:func:`sss.fresnel.refracted_cos`; near grazing incidence the packet had lost it, and
-#: with it all its weight).
+#: with it all its weight); internal reflections count toward the cap on events per
+#: photon (``max_interactions``), as scatterings do.
 KERNEL_REVISION = 4
 
 #: Russian roulette: packets below this weight survive with probability 1/ROULETTE_M.
@@ -245,7 +246,8 @@ def walk_chunk(
     cos_i : float
         Cosine of the incident polar angle outside the stack.
     n_photons, seed, stream_id, max_order, max_interactions : int
-        Packets to launch, random stream key, order entries, interaction cap.
+        Packets to launch, random stream key, order entries, cap on events per photon
+        (scatterings and internal reflections).
     tab, order, scalars, absorbed : numpy.ndarray
         This chunk's tally slots (``(O, P, 8)``, ``(2, K, O, P)``, ``(N_SCALARS,)``,
         ``(2, L)``), accumulated into.
@@ -306,6 +308,7 @@ def walk_chunk(
         uz = m0
         reflected = False
         steps = 0
+        cap = max_interactions  # events left: scatterings, and one less per reflection
         # Properties of the current layer, kept in locals while the packet is in it.
         tau_k = tau[0]
         a_k = albedo[0]
@@ -340,7 +343,7 @@ def walk_chunk(
                             g_k, w, direct, buf_bottom, order_bottom, ko, single_bottom,
                         )  # fmt: skip
                 ux, uy, uz, st = scatter(st, ux, uy, uz, g_k)
-                if w < ROULETTE_THRESHOLD or steps >= max_interactions:
+                if w < ROULETTE_THRESHOLD or steps >= cap:
                     rare = True
                     break
                 s, st = exponential(st)  # remaining optical path (mean free paths)
@@ -356,7 +359,7 @@ def walk_chunk(
                     else:
                         loss += w
                         break
-                if steps >= max_interactions:
+                if steps >= cap:
                     truncated += w
                     break
                 s, st = exponential(st)
@@ -376,6 +379,10 @@ def walk_chunk(
                 if reflect:
                     uz = -uz  # Fresnel reflection back into the layer
                     reflected = True
+                    cap -= 1  # a clear slab near its critical angle reflects ~1/(1 - F) times
+                    if steps >= cap:
+                        truncated += w
+                        break
                     continue
                 ux *= eta  # Snell: the tangential part scales by n1 / n2
                 uy *= eta
@@ -504,7 +511,7 @@ def run_block(
     max_order : int
         Scattering-order entries ``K`` (the last collects orders ``>= K``).
     max_interactions : int
-        Cap on interactions per photon.
+        Cap on events per photon: scatterings and internal (Fresnel) reflections.
     tab, order, scalars, absorbed : numpy.ndarray
         Tally slots ``(B, O, P, 8)``, ``(B, 2, K, O, P)``, ``(B, N_SCALARS)`` and
         ``(B, 2, L)`` (layouts in the module docstring), overwritten.

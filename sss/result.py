@@ -103,7 +103,8 @@ class Result:
     ledger : dict of numpy.ndarray
         Energy bookkeeping per incident angle: ``roulette_gain`` (weight created by
         surviving roulette), ``roulette_loss`` (weight of terminated packets),
-        ``truncated`` (weight of packets stopped at the interaction cap) and
+        ``truncated`` (weight of packets stopped at the cap on events, scatterings and
+        internal reflections, per photon) and
         ``closure`` = 1 - (all outgoing, absorbed, truncated and roulette terms);
         zero up to rounding on every run.
     photons : int
@@ -119,7 +120,7 @@ class Result:
     chunk_size : int
         Photons per independent random stream.
     max_interactions : int
-        Cap on interactions per photon.
+        Cap on events per photon: scatterings and internal (Fresnel) reflections.
     method : str
         The method that produced the tables: ``"monte-carlo"`` (:func:`sss.simulate`, the
         default), or ``"single-scattering"`` or ``"diffusion"`` (deterministic models

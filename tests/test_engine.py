@@ -633,3 +633,24 @@ def test_grazing_incidence_on_matched_top_keeps_the_weight():
     np.testing.assert_array_equal(res.R_specular, 0.0)
     np.testing.assert_array_equal(res.T_direct, 1.0)  # unscattered through the thin slab
     np.testing.assert_allclose(res.ledger["closure"], 0.0, atol=1e-15)
+
+
+def test_internal_reflections_count_toward_the_event_cap():
+    """A clear slab (n = 1.5 in air) near grazing incidence: inside, the packet meets its
+    faces near the critical angle and is reflected about 1/(1 - F) times, which no cap
+    bounded (only scatterings counted), so the run time grew like 1/cos(theta_i) without
+    limit. Reflections now count toward ``max_interactions``: the packets stopped there
+    are in ``ledger["truncated"]`` and the ledger closes; at the last angle below 90 deg
+    the run ends (with the default cap)."""
+    clear = Stack([Layer(optical_depth=0.0, albedo=1.0, g=0.0, n=1.5)])
+    bins = {"theta_o_bins": 2, "phi_bins": 2}
+    res = simulate(clear, [89.99], 200, 3, max_interactions=10, **bins)
+    assert res.ledger["truncated"][0] > 0.0
+    np.testing.assert_allclose(res.ledger["closure"], 0.0, atol=1e-12)
+    assert np.all(res.interactions == 0)  # reflections are not scatterings
+    res = simulate(clear, [89.99], 200, 3, **bins)  # the default cap: far from reached
+    assert res.ledger["truncated"][0] == 0.0
+    last = float(np.nextafter(90.0, 0.0))
+    res = simulate(clear, [last], 20, 3, **bins)
+    assert np.all(np.isfinite(res.brdf)) and np.all(np.isfinite(res.btdf))
+    np.testing.assert_allclose(res.ledger["closure"], 0.0, atol=1e-12)
