@@ -10,6 +10,12 @@ from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
 
+from pathlib import Path  # noqa: E402
+
+from . import jitcache  # noqa: E402
+
+jitcache.refresh(Path(__file__).parent)  # before any compiled function is loaded
+
 from .stack import Layer, Stack  # noqa: E402
 
 if TYPE_CHECKING:  # pragma: no cover
