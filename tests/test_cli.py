@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -480,15 +481,53 @@ def test_too_many_threads_and_unwritable_output_exit_2(tmp_path, monkeypatch, ca
     assert "[value from the command line]" in err and "Traceback" not in err
     assert not out.exists()
 
-    def refuse(*args, **kwargs):
-        raise PermissionError(13, "Permission denied")
+    real_open = os.open
 
-    monkeypatch.setattr("tempfile.mkstemp", refuse)
+    def refuse(path, *args, **kwargs):  # a file in tmp_path (named or not) is refused
+        where = Path(os.fsdecode(path))
+        if where == tmp_path or where.parent == tmp_path:
+            raise PermissionError(13, "Permission denied")
+        return real_open(path, *args, **kwargs)
+
+    monkeypatch.setattr(os, "open", refuse)
     assert main([str(cfg), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert f"output.path: cannot write in the directory {str(tmp_path)!r}" in err
     assert "(Permission denied)" in err and "allowed: " in err and "Traceback" not in err
     assert list(tmp_path.iterdir()) == [cfg]
+
+
+@pytest.mark.skipif(not hasattr(os, "O_TMPFILE"), reason="Linux O_TMPFILE")
+def test_a_kill_while_the_output_directory_is_probed_leaves_no_file(tmp_path, monkeypatch):
+    """The probe of the output directory (can a file be made there?) makes an unnamed
+    file: a kill right after it was made, stood for by an exception out of the close of
+    its descriptor, leaves nothing behind (a named probe stayed there for good, beside
+    the finished results of every later run)."""
+    try:
+        os.close(os.open(tmp_path, os.O_TMPFILE | os.O_WRONLY, 0o600))
+    except OSError:
+        pytest.skip("no unnamed files on this file system")
+
+    class Killed(BaseException):
+        pass
+
+    cfg = _write(tmp_path, SMALL)
+    real_close = os.close
+
+    def close(fd):
+        try:
+            target = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            target = ""
+        real_close(fd)
+        if target.startswith(str(tmp_path)):
+            raise Killed
+
+    monkeypatch.setattr(os, "close", close)
+    with pytest.raises(Killed):
+        main([str(cfg), "--out", str(tmp_path / "p.h5"), "--quiet"])
+    monkeypatch.undo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [cfg.name]
 
 
 def test_tables_that_cannot_fit_in_memory_exit_2(tmp_path, monkeypatch, capsys):
