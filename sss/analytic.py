@@ -49,7 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .fresnel import fresnel_reflectance, reflectance, refracted_cos
 from .phase import hg_density
-from .stack import Stack
+from .stack import Stack, check_stack
 
 __all__ = [
     "single_scatter_brdf",
@@ -110,12 +110,6 @@ def _check_edges(name: str, value: ArrayLike, upper: float) -> NDArray[np.float6
     if np.any(np.diff(x) <= 0.0):
         raise ValueError(f"{name} must be strictly increasing")
     return x
-
-
-def _check_stack(stack: Stack, name: str = "stack") -> None:
-    """ValueError unless ``stack`` is an :class:`sss.Stack` (as :func:`sss.simulate`)."""
-    if not isinstance(stack, Stack):
-        raise ValueError(f"{name} must be an sss.Stack, got {type(stack).__name__}")
 
 
 def _check_count(name: str, value: int, lo: int) -> int:
@@ -452,7 +446,7 @@ def _single_scatter(
     stack: Stack, theta_i: ArrayLike, theta_o: ArrayLike, phi: ArrayLike, reflect: bool
 ) -> NDArray[np.float64] | float:
     """Checked, broadcast driver of :func:`_point_loop`."""
-    _check_stack(stack)
+    check_stack(stack)
     ti, to, ph = _prepare(theta_i, theta_o, phi)
     out = np.zeros(ti.size)
     if reflect or not stack.semi_infinite:
@@ -1354,7 +1348,7 @@ def single_scatter_brdf_table(
     numpy.ndarray
         Shape ``(T, O, P)``, 1/sr.
     """
-    _check_stack(stack)
+    check_stack(stack)
     return _tables([stack], theta_i, theta_o_edges, phi_edges, n_quad, (1,))[0, 1]
 
 
@@ -1394,7 +1388,7 @@ def single_scatter_btdf_table(
     numpy.ndarray
         Shape ``(T, O, P)``, 1/sr.
     """
-    _check_stack(stack)
+    check_stack(stack)
     return _tables([stack], theta_i, theta_o_edges, phi_edges, n_quad, (0,))[0, 0]
 
 
@@ -1476,7 +1470,7 @@ def _tables(
     if not stacks:
         raise ValueError("stacks must hold at least one Stack")
     for k, stack in enumerate(stacks):
-        _check_stack(stack, f"stacks[{k}]")
+        check_stack(stack, f"stacks[{k}]")
     arrays = [s.arrays() for s in stacks]
     if len({a[0].size for a in arrays}) != 1:
         raise ValueError("stacks must all have the same number of layers")
@@ -1817,7 +1811,7 @@ def unscattered(
     R_specular, R_direct, T_direct : numpy.ndarray
         Fractions of the incident power, each of shape ``(T,)``.
     """
-    _check_stack(stack)
+    check_stack(stack)
     ti = np.atleast_1d(_check_theta("theta_i", theta_i))
     if ti.ndim != 1:
         raise ValueError("theta_i must be a scalar or a 1-D array (degrees)")

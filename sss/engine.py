@@ -26,7 +26,7 @@ from .escape import escape_tables
 from .fresnel import fresnel_reflectance
 from .result import Result
 from .rng import RNG_NAME
-from .stack import Stack
+from .stack import Stack, check_stack
 
 __all__ = [
     "simulate",
@@ -327,8 +327,7 @@ def plan_run(
     ValueError
         Naming the argument and its allowed range.
     """
-    if not isinstance(stack, Stack):
-        raise ValueError(f"stack must be an sss.Stack, got {type(stack).__name__}")
+    check_stack(stack)
     stack.check_simulable()
     angles = _check_theta_i(theta_i)
     if not isinstance(estimator, str) or estimator not in ESTIMATORS:

@@ -105,7 +105,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .jsonvalue import jsonable
-from .stack import Layer, Stack
+from .stack import Layer, Stack, check_stack
 
 __all__ = [
     "AXES",
@@ -914,8 +914,7 @@ def _scene(stack: Stack, theta_i: float) -> tuple[float, ...] | None:
     Indices enter only as ratios, so ``n`` is ``n_layer / n_above``, which requires
     ``n_below = n_above`` unless the layer is semi-infinite.
     """
-    if not isinstance(stack, Stack):
-        raise ValueError(f"stack must be an sss.Stack, got {type(stack).__name__}")
+    check_stack(stack)
     top = stack.layers[0]
     for lay in stack.layers[1:]:
         for u, v in ((top.albedo, lay.albedo), (top.g, lay.g), (top.n, lay.n)):

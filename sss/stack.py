@@ -334,3 +334,13 @@ class Stack:
             [self.n_above] + [lay.n for lay in self.layers] + [self.n_below], dtype=np.float64
         )
         return tau, alb, g, n
+
+
+def check_stack(value: object, name: str = "stack") -> None:
+    """ValueError unless ``value`` is a :class:`Stack`, naming the argument ``name``.
+
+    The one check of a stack argument, shared by :func:`sss.simulate`,
+    :mod:`sss.analytic` and :mod:`sss.stability`.
+    """
+    if not isinstance(value, Stack):
+        raise ValueError(f"{name} must be an sss.Stack, got {type(value).__name__}")
