@@ -126,6 +126,7 @@ def simplify(stack: Stack, tolerance: float, theta_i: ArrayLike = 0.0) -> tuple[
             merged.append(lay)
     # 2. drop index-matched layers of negligible optical depth and effect
     angles = [float(t) for t in np.atleast_1d(np.asarray(theta_i, dtype=np.float64))]
+    ambient = {"n_above": stack.n_above, "n_below": stack.n_below}
     kept: list[Layer] = []
     for i, lay in enumerate(merged):
         above = kept[-1].n if kept else stack.n_above
@@ -138,7 +139,6 @@ def simplify(stack: Stack, tolerance: float, theta_i: ArrayLike = 0.0) -> tuple[
             and matched
             and lay.optical_depth <= NEGLIGIBLE_SHARE * tolerance
         ):
-            ambient = {"n_above": stack.n_above, "n_below": stack.n_below}
             r_with = _single_reflectance(Stack(kept + merged[i:], **ambient), angles)
             r_without = _single_reflectance(Stack(rest, **ambient), angles)
             if np.any(np.abs(r_with - r_without) > NEGLIGIBLE_SHARE * tolerance * r_without):

@@ -7,7 +7,7 @@ that changed only one of those, its cache would still hand out the old code. On 
 :func:`refresh` compares a digest of every source file of the package with the one stored
 beside the cache (``__pycache__/sss-sources.sha256``) and, when they differ, removes the
 package's cached functions (``*.nbi``, ``*.nbc``) so that they compile again from the
-current sources. This reads the sources (about 1 ms), and imports nothing of numba.
+current sources. This reads the sources (about 2 ms), and imports nothing of numba.
 
 It covers the cache numba keeps beside the sources (its default, wherever the package
 directory is writable). A cache elsewhere (``NUMBA_CACHE_DIR``, or the per-user cache of

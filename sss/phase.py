@@ -41,10 +41,10 @@ otherwise, which keeps the absolute error of ``cos T`` at a few ulp for every ``
 
 from __future__ import annotations
 
-import numbers
-
 import numpy as np
 from numba import njit
+
+from .stack import _real
 
 __all__ = ["hg_density", "hg_sample", "hg_sample_array"]
 
@@ -139,9 +139,7 @@ def hg_sample_array(xi: np.ndarray, g: float) -> np.ndarray:
     ValueError
         When a ``xi`` is outside [0, 1] (or NaN) or ``g`` outside (-1, 1), naming it.
     """
-    if isinstance(g, (bool, np.bool_)) or not isinstance(g, numbers.Real):
-        raise ValueError(f"g must be a number in allowed range (-1, 1), got {g!r}")
-    if not -1.0 < g < 1.0:  # written so that NaN fails too
+    if not -1.0 < _real("", "g", g, "(-1, 1)") < 1.0:  # a real number, not NaN
         raise ValueError(f"g = {g!r} outside allowed range (-1, 1)")
     arr = np.asarray(xi)
     if arr.dtype.kind not in "iuf":
