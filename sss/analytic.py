@@ -1284,7 +1284,6 @@ def _table_kernel(
             continue  # the integrand vanishes at this theta node (e.g. past TIR)
         flat = 0.0  # the sum of the phi-independent layer terms
         varies = False
-        values[:] = 0.0
         for k in range(n_layers):
             if coef[k] == 0.0:
                 continue
@@ -1292,6 +1291,8 @@ def _table_kernel(
             if qk == 0.0:
                 flat += _scatter_term(ck, pk, qk, gk, 1.0, reflect)
             else:
+                if not varies:  # the phi nodes are zeroed only where some term varies
+                    values[:] = 0.0
                 varies = True
                 for b in range(n_phi):
                     values[b] += _scatter_term(ck, pk, qk, gk, cos_phi[b], reflect)
@@ -1444,6 +1445,36 @@ def single_scatter_tables(
     return out[:, 1], out[:, 0]
 
 
+def _rule_keys(
+    reflect: bool,
+    n: tuple[float, ...],
+    tau: tuple[float, ...],
+    g: tuple[float, ...],
+    cos_i: tuple[float, ...],
+    sin_i: tuple[float, ...],
+    t_edges: tuple[float, ...],
+    p_edges: tuple[float, ...],
+) -> tuple[tuple, ...]:
+    """The breakpoints of the rule of one side of a stack at each incident angle, as
+    ``(theta_o breakpoints, phi breakpoints)`` (see :func:`_tables`).
+
+    :func:`_tables` asks once per distinct stack: the cases of a sweep mostly share
+    indices, depths and asymmetries (their albedos do not enter), and this search costs
+    about as much per case as the tables' kernel.
+    """
+    na, ta, ga = np.array(n), np.array(tau), np.array(g)
+    te, pe = np.array(t_edges), np.array(p_edges)
+    bps = tuple(_critical_angles(na[1:-1], na[0] if reflect else na[-1]))
+    bps += _exit_breakpoints(reflect, na, te)
+    bps += _thin_breakpoints(reflect, na, ta, te)
+    keys = []
+    for ci, si in zip(cos_i, sin_i, strict=True):
+        peak_t, peak_p = _peak_breakpoints(reflect, si, ga, na, te, pe)
+        horizon = _grazing_breakpoints(reflect, ci, na, te)
+        keys.append((bps + peak_t + horizon, peak_p))
+    return tuple(keys)
+
+
 def _tables(
     stacks: Sequence[Stack],
     theta_i: ArrayLike,
@@ -1481,20 +1512,18 @@ def _tables(
     # the (case, angle, side) tables that share a quadrature rule (the same critical
     # angles and exit pieces, and the same peak and grazing pieces if any) run together
     groups: dict[tuple, list[tuple[int, int, int]]] = {}
+    grid = (tuple(cos_i.tolist()), tuple(sin_i.tolist()), tuple(t_edges.tolist()),
+            tuple(p_edges.tolist()))  # fmt: skip
+    rules: dict[tuple, tuple[tuple, ...]] = {}  # the cases of a sweep mostly share them
     for c, stack in enumerate(stacks):
+        layers = (tuple(n[c].tolist()), tuple(tau[c].tolist()), tuple(g[c].tolist()))
         for side in sides:
             if side == 0 and stack.semi_infinite:
                 continue
-            n_view = n[c, 0] if side == 1 else n[c, -1]
-            bps = tuple(_critical_angles(n[c, 1:-1], n_view))
-            bps += _exit_breakpoints(side == 1, n[c], t_edges)
-            bps += _thin_breakpoints(side == 1, n[c], tau[c], t_edges)
-            for t in range(ti.size):
-                peak_t, peak_p = _peak_breakpoints(
-                    side == 1, sin_i[t], g[c], n[c], t_edges, p_edges
-                )
-                horizon = _grazing_breakpoints(side == 1, cos_i[t], n[c], t_edges)
-                groups.setdefault((bps + peak_t + horizon, peak_p), []).append((c, t, side))
+            if (side, layers) not in rules:
+                rules[(side, layers)] = _rule_keys(side == 1, *layers, *grid)
+            for t, key in enumerate(rules[(side, layers)]):
+                groups.setdefault(key, []).append((c, t, side))
     for (bps, phi_bps), tasks_list in groups.items():
         rule = _rule_of(t_edges, p_edges, n_quad, bps, phi_bps)
         tasks = np.array(tasks_list)
