@@ -207,7 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
     p.add_argument(
         "--overwrite", action="store_true",
-        help="replace an existing result file instead of resuming it",
+        help="replace an existing result file instead of resuming it (the old file stays "
+        "until the first new cases are stored, then the new, partial one takes its place)",
     )  # fmt: skip
     return p
 
