@@ -12,7 +12,9 @@ Given a tolerance (relative error, e.g. 0.01), :func:`solve`
    only where the model is valid *and* the map bounds its error below the tolerance;
    otherwise Monte Carlo, run in doubling rounds until the relative standard error of
    ``R_diffuse`` and of the BRDF table meet the tolerance, up to a photon cap
-   (:func:`sss.engine.simulate_to_precision`);
+   (:func:`sss.engine.simulate_to_precision`). Below a finite scene, ``T_diffuse`` and the
+   BTDF table are held to the tolerance too, by the map and by Monte Carlo alike (a
+   scene treated as semi-infinite transmits nothing);
 3. records the choice and the reason in ``Result.method`` and ``Result.info``.
 
 The map's estimates are conservative (the maximum over the grid cell's corners, plus
@@ -184,8 +186,9 @@ class Choice:
     notes : list of str
         One note per simplification made (empty when none).
     estimates : dict of str to float
-        Error estimates read off the stability map, keyed ``"single.R"``,
-        ``"single.table"``, ``"diffusion.R"``, ``"diffusion.table"``: relative errors
+        Error estimates read off the stability map, keyed ``"<method>.<quantity>"`` for
+        the methods ``single`` and ``diffusion`` and the quantities ``R``, ``table``,
+        ``T`` and ``T_table`` (:data:`sss.stability.QUANTITIES`): relative errors
         (dimensionless), ``inf`` outside the charted range; empty when the method was
         named rather than chosen.
     """
@@ -234,7 +237,14 @@ def choose(stack: Stack, theta_i, tolerance: float, stability_map=None) -> Choic
             est[f"{method}.{qty}"] = max(
                 stability.error_estimate(smap, scene, method, qty, theta_i=t) for t in angles
             )
-    single = max(est["single.R"], est["single.table"])
+    # what a method returns is checked: the reflection always, the transmission where some
+    # light leaves through the bottom (below a semi-infinite scene it is exactly 0)
+    checked = stability.QUANTITIES if not scene.semi_infinite else ("R", "table")
+
+    def worst(method: str) -> float:
+        return max(est[f"{method}.{qty}"] for qty in checked)
+
+    single = worst("single")
     if single <= tolerance:
         return Choice(
             "single-scattering",
@@ -243,7 +253,7 @@ def choose(stack: Stack, theta_i, tolerance: float, stability_map=None) -> Choic
             scene, notes, est,
         )  # fmt: skip
     ok, why = diffusion.validity(scene)
-    diff = max(est["diffusion.R"], est["diffusion.table"])
+    diff = worst("diffusion")
     if ok and diff <= tolerance:
         return Choice(
             "diffusion",
@@ -362,7 +372,9 @@ def solve(
         Incident angles, degrees in [0, 90).
     tolerance : float
         Relative accuracy asked for, in (0, 1): of the model (map estimate) for the cheap
-        methods, of the standard errors of ``R_diffuse`` and the BRDF table for Monte Carlo.
+        methods, of the standard errors for Monte Carlo; of ``R_diffuse`` and the BRDF
+        table, and, where light leaves through the bottom (a finite scene), of
+        ``T_diffuse`` and the BTDF table too.
     max_photons : int
         Photon cap per incident angle for Monte Carlo.
     seed : int
@@ -424,7 +436,7 @@ def solve(
     if choice.method == "monte-carlo":
         res = simulate_to_precision(
             scene, angles, tolerance, max_photons, seed, theta_o_bins, phi_bins, max_order,
-            threads, progress=progress,
+            threads, progress=progress, transmission=True,
         )  # fmt: skip
         res.info.update(info)
         if not res.info.get("converged", False):

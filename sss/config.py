@@ -245,7 +245,8 @@ SCHEMA: tuple[KeySpec, ...] = (
     KeySpec("simulation", "method", "choice", "monte-carlo",
             "Solver. `auto` picks the cheapest model whose error the stability map bounds "
             "below `tolerance` (single scattering, diffusion, else Monte Carlo run until its "
-            "standard errors meet `tolerance`); the others force a model (`diffusion` "
+            "standard errors meet `tolerance`; of R and the BRDF, and below a finite stack "
+            "of T and the BTDF too); the others force a model (`diffusion` "
             "outside its valid range is an error; a forced `single-scattering` always runs "
             "and gives the order-1 light only, however high the albedo).", choices=METHODS),
     KeySpec("simulation", "tolerance", "float", 0.01,

@@ -747,15 +747,17 @@ def simulate_to_precision(
     *,
     max_interactions: int = DEFAULT_MAX_INTERACTIONS,
     progress: Callable[[int], None] | None = None,
+    transmission: bool = False,
 ) -> Result:
     """Run chunks until the relative standard errors meet ``tolerance`` (or the cap).
 
     Doubling the photon count each round, it stops when, at every incident angle, the
     relative standard error of ``R_diffuse`` and the table error of the BRDF
-    (:func:`table_relative_error`) are at most ``tolerance``, or when ``max_photons`` per
-    angle are spent. The result is bit-identical to :func:`simulate` with the photon count
-    it reports (a whole number of chunks, or ``max_photons``). ``info["converged"]`` says
-    whether the tolerance was met.
+    (:func:`table_relative_error`) are at most ``tolerance`` (with ``transmission``, also
+    those of ``T_diffuse`` and the BTDF), or when ``max_photons`` per angle are spent.
+    The result is bit-identical to :func:`simulate` with the photon count it reports (a
+    whole number of chunks, or ``max_photons``). ``info["converged"]`` says whether the
+    tolerance was met.
 
     Parameters
     ----------
@@ -784,13 +786,17 @@ def simulate_to_precision(
         (>= 1); truncated weight goes to the ledger.
     progress : callable, optional
         Called with the number of photons finished after each parallel batch.
+    transmission : bool
+        Also hold ``T_diffuse`` and the BTDF to ``tolerance`` (for a finite stack; a
+        semi-infinite one transmits nothing, and this is ignored).
 
     Returns
     -------
     Result
         Binned tables (1/sr) of the photons run, as :func:`simulate` returns them, with
-        ``info["converged"]`` (bool), ``info["relative_error"]`` (the largest of the two
-        relative errors over the angles, dimensionless) and ``info["tolerance"]``.
+        ``info["converged"]`` (bool), ``info["relative_error"]`` (the largest of the
+        relative errors over the angles, dimensionless), ``info["tolerance"]`` and
+        ``info["checked"]`` (the quantities held to it).
 
     Raises
     ------
@@ -805,6 +811,11 @@ def simulate_to_precision(
     )
     threads = check_threads(threads)
     _check_progress(progress)
+    if not isinstance(transmission, (bool, np.bool_)):
+        raise ValueError(f"transmission must be True or False, got {transmission!r}")
+    sides = [("R_diffuse", "brdf")]
+    if transmission and not stack.semi_infinite:
+        sides.append(("T_diffuse", "btdf"))
     acc: dict = {}
     done = 0  # chunks per angle done
     step = 1
@@ -818,16 +829,21 @@ def simulate_to_precision(
         plan = replace(cap, photons=photons)
         res = assemble(plan, acc, time.perf_counter() - start)
         omega = omega_perp(res.theta_o_edges, res.phi_edges)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r_err = np.where(res.R_diffuse > 0, res.R_diffuse_stderr / res.R_diffuse, np.inf)
-        t_err = [table_relative_error(res.brdf[t], res.brdf_stderr[t], omega) for t in
-                 range(res.theta_i.size)]  # fmt: skip
-        worst = max(float(np.max(r_err)), max(t_err))
+        worst = 0.0
+        for total, table in sides:
+            value, se = getattr(res, total), getattr(res, total + "_stderr")
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rel = np.where(value > 0, se / value, np.inf)
+            values, errors = getattr(res, table), getattr(res, table + "_stderr")
+            worst = max(worst, float(np.max(rel)), *(
+                table_relative_error(values[t], errors[t], omega) for t in range(value.size)
+            ))  # fmt: skip
         converged = worst <= tolerance
         if converged or done >= cap.n_chunks:
             res.info["converged"] = bool(converged)
             res.info["relative_error"] = worst
             res.info["tolerance"] = float(tolerance)
+            res.info["checked"] = [name for side in sides for name in side]
             return res
         step = done  # double
 

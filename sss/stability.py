@@ -30,14 +30,17 @@ can carry, ``w = max(albedo (1 - F(theta_i)), 1e-3)`` (a roulette survivor carri
 most 1e-3), is added to the variance (``(w/N)^2``; in the bins spread in proportion to
 their projected solid angle), so that the standard error of ``M`` is not zero, or too
 small, when the run saw few ``M`` photons. The same split is made bin by bin for the
-BRDF table. The photon count is raised (predicted from the ``1/sqrt(N)`` law, at least
+BRDF table, and for the transmission of a finite layer: ``T_ref`` from the exact direct
+single-scatter transmission and the Monte Carlo of the rest, bin by bin for the BTDF
+table. The photon count is raised (predicted from the ``1/sqrt(N)`` law, at least
 doubled each time, always a fresh :func:`sss.engine.simulate` run so that the cell is
-reproducible from its seed and photon count) until the relative standard error of
-``R_ref`` is at most ``mc_tolerance`` and the relative noise of the reference table at
-most ``table_tolerance`` at every incident angle, or ``max_photons`` (or the next run
-would exceed the interaction budget ``max_cell_interactions``) is reached; cells
-whose ``R_ref`` stops at the cap short of its tolerance are flagged (``mc["converged"]``
-false, listed by :meth:`StabilityMap.uncertain_cells`). The plain Monte Carlo ``R_hat``
+reproducible from its seed and photon count) until the relative standard errors of
+``R_ref`` and ``T_ref`` are at most ``mc_tolerance`` and the relative noise of both
+reference tables at most ``table_tolerance`` at every incident angle, or ``max_photons``
+(or the next run would exceed the interaction budget ``max_cell_interactions``) is
+reached; cells whose ``R_ref`` stops at the cap short of its tolerance are flagged
+(``mc["converged"]`` false, listed by :meth:`StabilityMap.uncertain_cells`;
+``mc["T_converged"]`` says the same of ``T_ref``). The plain Monte Carlo ``R_hat``
 and its standard error are stored too, as is the z-score of ``S_hat`` against ``S_exact``
 (a check of the split: it should look like a standard normal draw).
 
@@ -48,6 +51,9 @@ Carlo standard uncertainty ``sigma`` and the conservative ``bound = |error| + 3 
 (:data:`UNCERTAIN_SIGMAS`), which is what :func:`error_estimate` and :func:`plot_map` use.
 
 - ``"R"``: ``(R_model - R_ref) / R_ref``, signed; ``sigma = R_model se(R_ref) / R_ref^2``.
+- ``"T"``: the same for the diffuse transmittance ``T_diffuse`` (the unscattered beam,
+  ``T_direct``, is exact in every method and not charted), whose reference is built like
+  ``R_ref``: exact direct single-scatter transmission plus Monte Carlo of the rest.
 - ``"table"``: the projected-solid-angle weighted RMS relative error of the BRDF table
   (``O x P`` bins, ``Omega_b`` from :func:`sss.analytic.omega_perp`),
 
@@ -63,16 +69,22 @@ Carlo standard uncertainty ``sigma`` and the conservative ``bound = |error| + 3 
   table's relative noise ``eta = sqrt(sum Omega s^2 / sum Omega f_ref^2)`` (by the triangle
   inequality the unsubtracted norm is within about ``eta`` of the true one). ``eta`` is
   stored as ``mc["table_noise"]`` (``mc["table_noise_plain"]``: that of the plain table).
+- ``"T_table"``: the same for the BTDF table (``mc["T_table_noise"]``).
+
+For a semi-infinite layer nothing leaves through the bottom: ``T`` and ``T_table`` are 0
+for the reference and every method, and so are their errors.
 
 Methods
 -------
 - ``"single"``: :func:`sss.analytic.single_scatter_brdf_table` (direct order 1 only),
-  ``R = sum_b f_b Omega_b``. Its error is minus the share of ``M``, which grows with albedo
-  and depth (PHYSICS.md section 7).
+  ``R = sum_b f_b Omega_b``, and the same of
+  :func:`sss.analytic.single_scatter_btdf_table` for ``T``. Its error is minus the share
+  of ``M``, which grows with albedo and depth (PHYSICS.md section 7).
 - ``"diffusion"``: :func:`sss.diffusion.dipole_reflectance` (semi-infinite) or
-  :func:`sss.diffusion.dipole_slab` (finite), and the bin averages
-  (:func:`sss.analytic.bin_average`) of :func:`sss.diffusion.dipole_brdf`. Where
-  :func:`sss.diffusion.validity` refuses the layer the cell is ``refused`` with the reason.
+  :func:`sss.diffusion.dipole_slab` (finite: its ``R_diffuse`` and ``T_diffuse``), and the
+  bin averages (:func:`sss.analytic.bin_average`) of :func:`sss.diffusion.dipole_brdf` and
+  :func:`sss.diffusion.dipole_btdf`. Where :func:`sss.diffusion.validity` refuses the
+  layer the cell is ``refused`` with the reason.
 
 Storage
 -------
@@ -137,8 +149,10 @@ __all__ = [
 AXES = ("g", "n", "albedo", "tau", "theta_i")
 #: The cheap methods charted.
 METHODS = ("single", "diffusion")
-#: The quantities whose error is charted: diffuse reflectance and the BRDF table.
-QUANTITIES = ("R", "table")
+#: The quantities whose error is charted: diffuse reflectance, the BRDF table, diffuse
+#: transmittance and the BTDF table (the last two: exactly 0, with no error, for a
+#: semi-infinite layer).
+QUANTITIES = ("R", "table", "T", "T_table")
 #: Error class boundaries (relative): < 1%, 1-10%, > 10%.
 CLASS_EDGES = (0.01, 0.1)
 #: Monte Carlo standard errors added to ``|error|`` in the conservative ``bound``.
@@ -167,7 +181,10 @@ MIN_PHOTONS = 4 * 4096
 PACKAGED_MAP = "data/stability_map.json"
 
 _FORMAT = "sss.stability_map"
-_VERSION = 1
+_VERSION = 2
+#: Older versions :meth:`StabilityMap.from_dict` still reads (version 1 charted ``R`` and
+#: ``table`` only: its transmission bounds read as missing, i.e. ``inf``).
+_READ_VERSIONS = (1, 2)
 _N_QUAD = 16
 #: Smallest weight floor of one "rest" photon (roulette survivors carry up to 1e-3).
 _WEIGHT_FLOOR = 1e-3
@@ -259,8 +276,8 @@ class StabilityMap:
         ----------
         method : str
             One of ``self.methods`` (:data:`METHODS`).
-        quantity : {"R", "table"}
-            Diffuse reflectance or BRDF table.
+        quantity : {"R", "table", "T", "T_table"}
+            Diffuse reflectance, BRDF table, diffuse transmittance or BTDF table.
 
         Returns
         -------
@@ -324,9 +341,10 @@ class StabilityMap:
         ValueError
             When ``data`` is not a stability map of a known version.
         """
-        if data.get("format") != _FORMAT or data.get("version") != _VERSION:
+        if data.get("format") != _FORMAT or data.get("version") not in _READ_VERSIONS:
             raise ValueError(
-                f"not a {_FORMAT} version {_VERSION} document "
+                f"not a {_FORMAT} document of version "
+                f"{', '.join(map(str, _READ_VERSIONS))} "
                 f"(format {data.get('format')!r}, version {data.get('version')!r})"
             )
         if list(data.get("axis_order", ())) != list(AXES):
@@ -334,9 +352,14 @@ class StabilityMap:
         axes = {a: np.asarray(_decode_numbers(data["axes"][a]), dtype=np.float64) for a in AXES}
         mc = {k: _array(v) for k, v in data["mc"].items()}
         methods: dict[str, dict[str, Any]] = {}
+        shape = tuple(axes[a].size for a in AXES)
+        missing = {"bound": np.full(shape, math.nan)}  # not charted (version 1): inf bounds
         for name, entry in data["methods"].items():
-            methods[name] = {q: {k: _array(v).astype(np.float64) for k, v in entry[q].items()}
-                             for q in QUANTITIES}  # fmt: skip
+            methods[name] = {
+                q: {k: _array(v).astype(np.float64) for k, v in entry[q].items()}
+                if q in entry else dict(missing)
+                for q in QUANTITIES
+            }  # fmt: skip
             methods[name]["refused"] = np.asarray(entry["refused"], dtype=bool)
             methods[name]["reason"] = np.asarray(entry["reason"], dtype=object)
         out = cls(axes, mc, methods, dict(data.get("settings", {})), dict(data.get("run", {})))
@@ -457,10 +480,56 @@ def _entry_weight(theta_i: NDArray, n: float) -> NDArray:
     return 1.0 - np.asarray(reflectance(cos_i, 1.0, n), dtype=np.float64)
 
 
+def _side_reference(
+    res: Any,
+    side: str,
+    exact_table: NDArray,
+    omega: NDArray,
+    floor: NDArray,
+    bin_share: NDArray,
+) -> dict[str, NDArray]:
+    """The control-variate reference of one side of a run (module docstring).
+
+    ``side`` names the side's fields of the :class:`sss.result.Result`: ``"R"`` (the
+    BRDF and ``R_diffuse``) or ``"T"`` (the BTDF and ``T_diffuse``); ``exact_table`` is
+    the exact direct single-scatter table of that side. Returns the reference total
+    ``ref`` (exact direct single scattering plus the Monte Carlo rest ``M = X - S``), its
+    ``se`` and relative ``rel``, the rest ``rest``, the reference ``table``, its ``table_se``
+    and relative noise ``noise`` per incident angle (inf for an all-zero table), and the
+    Monte Carlo direct single-scatter total ``s_mean`` with its ``s_se``.
+    """
+    f = "brdf" if side == "R" else "btdf"
+    n = res.photons
+    m_all, se_all = getattr(res, f) * omega, getattr(res, f + "_stderr") * omega
+    m_s = getattr(res, f + "_single_direct") * omega
+    se_s = getattr(res, f + "_single_direct_stderr") * omega
+    m_rest, se_rest = _rest_stats(m_all, se_all, m_s, se_s, n, floor[:, None, None] * bin_share)
+    # totals: one exit per photon, so the bins' second moments add up
+    s_mean = m_s.sum(axis=(1, 2))
+    q_s = _second_moment(m_s, se_s, n).sum(axis=(1, 2))
+    s_se = np.sqrt(np.maximum(q_s - s_mean**2, 0.0) * (n / (n - 1.0)) / n)
+    total = getattr(res, f"{side}_diffuse")
+    rest, rest_se = _rest_stats(total, getattr(res, f"{side}_diffuse_stderr"), s_mean, s_se, n,
+                                floor)  # fmt: skip
+    ref = np.sum(exact_table * omega, axis=(1, 2)) + rest
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(ref > 0, rest_se / ref, math.inf)
+    table = exact_table + m_rest / omega
+    table_se = se_rest / omega
+    noise = np.array([_table_error(table[t], table[t], table_se[t], omega)[2]
+                      for t in range(table.shape[0])])  # fmt: skip
+    return {
+        "ref": ref, "se": rest_se, "rel": rel, "rest": rest, "table": table,
+        "table_se": table_se, "noise": np.where(np.isfinite(noise), noise, math.inf),
+        "s_mean": s_mean, "s_se": s_se,
+    }  # fmt: skip
+
+
 def _reference(
     stack: Stack,
     theta_i: NDArray,
     single_table: NDArray,
+    single_btdf: NDArray,
     omega: NDArray,
     tolerance: float,
     table_tolerance: float | None,
@@ -478,6 +547,12 @@ def _reference(
     photon_floor = np.maximum(layer.albedo * _entry_weight(theta_i, layer.n), _WEIGHT_FLOOR)
     bin_share = np.sqrt(omega / np.sum(omega))  # the extra photon spread by projected solid angle
     r_single = np.sum(single_table * omega, axis=(1, 2))
+    t_single = np.sum(single_btdf * omega, axis=(1, 2))
+    finite = not stack.semi_infinite
+    zero = np.zeros(theta_i.size)
+    none = np.zeros_like(single_table)
+    r_zero = {"ref": zero, "se": zero, "rel": zero, "rest": zero, "noise": zero,
+              "table": none, "table_se": none}  # fmt: skip
     photons = min(MIN_PHOTONS, max_photons)
     simulated = 0
     interactions = 0
@@ -490,28 +565,16 @@ def _reference(
         n = res.photons
         floor = photon_floor / n
         # per-photon weights in each bin: the Result tables are weights / (N Omega)
-        m_all, se_all = res.brdf * omega, res.brdf_stderr * omega
-        m_s, se_s = res.brdf_single_direct * omega, res.brdf_single_direct_stderr * omega
-        m_rest_b, se_rest_b = _rest_stats(
-            m_all, se_all, m_s, se_s, n, floor[:, None, None] * bin_share
-        )
-        # totals: one exit per photon, so the bins' second moments add up
-        s_mean = m_s.sum(axis=(1, 2))
-        q_s = _second_moment(m_s, se_s, n).sum(axis=(1, 2))
-        s_se = np.sqrt(np.maximum(q_s - s_mean**2, 0.0) * (n / (n - 1.0)) / n)
-        r_rest, r_rest_se = _rest_stats(res.R_diffuse, res.R_diffuse_stderr, s_mean, s_se, n, floor)
-        r_ref = r_single + r_rest
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rel = np.where(r_ref > 0, r_rest_se / r_ref, math.inf)
-        table_ref = single_table + m_rest_b / omega
-        table_ref_se = se_rest_b / omega
-        noise = np.array(
-            [_table_error(table_ref[t], table_ref[t], table_ref_se[t], omega)[2]
-             for t in range(theta_i.size)]
-        )  # fmt: skip
-        growth = float(np.max(rel)) / tolerance
+        r = _side_reference(res, "R", single_table, omega, floor, bin_share)
+        t = r_zero  # nothing leaves a semi-infinite layer through the bottom
+        if finite:
+            t = _side_reference(res, "T", single_btdf, omega, floor, bin_share)
+        rel, noise, t_rel, t_noise = r["rel"], r["noise"], t["rel"], t["noise"]
+        growth = max(float(np.max(rel)), float(np.max(t_rel))) / tolerance
         if table_tolerance is not None:
-            growth = max(growth, float(np.max(noise)) / table_tolerance)
+            growth = max(
+                growth, max(float(np.max(noise)), float(np.max(t_noise))) / table_tolerance
+            )
         per_photon = float(np.max(res.interactions)) / photons
         cap = max_photons
         if per_photon > 0.0:
@@ -521,22 +584,29 @@ def _reference(
         need = _CHUNK * math.ceil(photons * growth**2 * _GROWTH_MARGIN / _CHUNK)
         photons = int(min(cap, max(2 * photons, need)))
     with np.errstate(divide="ignore", invalid="ignore"):
-        z = np.where(s_se > 0, (s_mean - r_single) / s_se, 0.0)
+        z = np.where(r["s_se"] > 0, (r["s_mean"] - r_single) / r["s_se"], 0.0)
     noise_plain = [
         _table_error(res.brdf[t], res.brdf[t], res.brdf_stderr[t], omega)[2]
         for t in range(theta_i.size)
     ]
     return {
-        "R_reference": r_ref,
-        "R_reference_stderr": r_rest_se,
+        "R_reference": r["ref"],
+        "R_reference_stderr": r["se"],
         "R_reference_rel_stderr": rel,
         "R_diffuse": res.R_diffuse.copy(),
         "R_diffuse_stderr": res.R_diffuse_stderr.copy(),
         "R_single_exact": r_single,
-        "R_single_mc": s_mean,
+        "R_single_mc": r["s_mean"],
         "single_direct_z": z,
-        "R_rest": r_rest,
-        "R_rest_stderr": r_rest_se,
+        "R_rest": r["rest"],
+        "R_rest_stderr": r["se"],
+        "T_reference": t["ref"],
+        "T_reference_stderr": t["se"],
+        "T_reference_rel_stderr": t_rel,
+        "T_diffuse": res.T_diffuse.copy(),
+        "T_diffuse_stderr": res.T_diffuse_stderr.copy(),
+        "T_single_exact": t_single,
+        "T_table_noise": t_noise,
         "table_noise": noise,
         "table_noise_plain": np.array(noise_plain),
         "photons": np.full(theta_i.size, res.photons, dtype=np.int64),
@@ -544,55 +614,80 @@ def _reference(
         "interactions": res.interactions.astype(np.int64),
         "wall_time": np.full(theta_i.size, wall),
         "converged": rel <= tolerance,
+        "T_converged": t_rel <= tolerance,
         "table_converged": (
             noise <= table_tolerance if table_tolerance is not None else np.isfinite(noise)
         ),
-        "_table": table_ref,
-        "_table_se": table_ref_se,
+        "_table": r["table"],
+        "_table_se": r["table_se"],
+        "_T_table": t["table"],
+        "_T_table_se": t["table_se"],
         "_interactions_total": interactions,
     }
+
+
+def _relative_errors(model: NDArray, ref: NDArray, ref_se: NDArray) -> dict[str, NDArray]:
+    """Signed relative error of a total, its Monte Carlo sigma and the bound; 0 where the
+    reference is exactly 0 (no light on that side, e.g. below a semi-infinite layer)."""
+    model = np.asarray(model, dtype=np.float64)
+    none = ref == 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        err = np.where(none, 0.0, (model - ref) / ref)
+        sigma = np.where(none, 0.0, np.abs(model) * ref_se / ref**2)
+    return {
+        "value": model,
+        "error": err,
+        "sigma": sigma,
+        "bound": np.abs(err) + UNCERTAIN_SIGMAS * sigma,
+    }
+
+
+def _table_errors(
+    model: NDArray, ref: NDArray, ref_se: NDArray, omega: NDArray, exact_zero: bool
+) -> dict[str, NDArray]:
+    """:func:`_table_error` per incident angle, as the map stores it (0 for a table that
+    is exactly 0, e.g. the BTDF of a semi-infinite layer)."""
+    if exact_zero:
+        zero = np.zeros(model.shape[0])
+        return {"error": zero, "sigma": zero.copy(), "bound": zero.copy()}
+    stats = np.array(
+        [_table_error(model[t], ref[t], ref_se[t], omega) for t in range(model.shape[0])]
+    )
+    err, sigma = stats[:, 0], stats[:, 1]
+    return {"error": err, "sigma": sigma, "bound": err + UNCERTAIN_SIGMAS * sigma}
 
 
 def _method_errors(
     r_model: NDArray,
     table_model: NDArray,
+    t_model: NDArray,
+    btdf_model: NDArray,
     ref: dict[str, Any],
     omega: NDArray,
+    semi_infinite: bool,
 ) -> dict[str, dict[str, NDArray]]:
-    """Errors of a model's ``R`` and table against the reference, per incident angle."""
-    r_ref, r_se = ref["R_reference"], ref["R_reference_stderr"]
-    r_err = (r_model - r_ref) / r_ref
-    r_sigma = np.abs(r_model) * r_se / r_ref**2
-    t_stats = np.array(
-        [
-            _table_error(table_model[t], ref["_table"][t], ref["_table_se"][t], omega)
-            for t in range(r_model.size)
-        ]
-    )
-    t_err, t_sigma = t_stats[:, 0], t_stats[:, 1]
+    """Errors of a model's ``R``, BRDF table, ``T`` and BTDF table against the reference,
+    per incident angle."""
     return {
-        "R": {
-            "value": np.asarray(r_model, dtype=np.float64),
-            "error": r_err,
-            "sigma": r_sigma,
-            "bound": np.abs(r_err) + UNCERTAIN_SIGMAS * r_sigma,
-        },
-        "table": {
-            "error": t_err,
-            "sigma": t_sigma,
-            "bound": t_err + UNCERTAIN_SIGMAS * t_sigma,
-        },
+        "R": _relative_errors(r_model, ref["R_reference"], ref["R_reference_stderr"]),
+        "table": _table_errors(table_model, ref["_table"], ref["_table_se"], omega, False),
+        "T": _relative_errors(t_model, ref["T_reference"], ref["T_reference_stderr"]),
+        "T_table": _table_errors(
+            btdf_model, ref["_T_table"], ref["_T_table_se"], omega, semi_infinite
+        ),
     }
 
 
 def _diffusion_model(
     stack: Stack, theta_i: NDArray, t_edges: NDArray, p_edges: NDArray
-) -> tuple[NDArray, NDArray] | str:
-    """Diffusion ``R_diffuse`` and bin-averaged BRDF table, or the reason it refuses."""
+) -> tuple[NDArray, NDArray, NDArray, NDArray] | str:
+    """Diffusion ``R_diffuse``, bin-averaged BRDF table, ``T_diffuse`` and bin-averaged
+    BTDF table (zeros for a semi-infinite layer), or the reason it refuses."""
     from .analytic import bin_average
     from .diffusion import (
         ModelRangeError,
         dipole_brdf,
+        dipole_btdf,
         dipole_reflectance,
         dipole_slab,
         validity,
@@ -602,16 +697,24 @@ def _diffusion_model(
     if not ok:
         return reason
     try:
+        shape = (theta_i.size, t_edges.size - 1, p_edges.size - 1)
         if stack.semi_infinite:
             r = np.atleast_1d(np.asarray(dipole_reflectance(stack, theta_i), dtype=np.float64))
+            t, btdf = np.zeros(theta_i.size), np.zeros(shape)
         else:
-            r = np.atleast_1d(np.asarray(dipole_slab(stack, theta_i).R_diffuse, dtype=np.float64))
+            slab = dipole_slab(stack, theta_i)
+            r = np.atleast_1d(np.asarray(slab.R_diffuse, dtype=np.float64))
+            t = np.atleast_1d(np.asarray(slab.T_diffuse, dtype=np.float64))
+            btdf = bin_average(
+                lambda ti, to, ph: dipole_btdf(stack, ti, to, ph), theta_i, t_edges, p_edges,
+                _N_QUAD,
+            )  # fmt: skip
         table = bin_average(
             lambda ti, to, ph: dipole_brdf(stack, ti, to, ph), theta_i, t_edges, p_edges, _N_QUAD
         )
     except ModelRangeError as err:
         return str(err)
-    return r, table
+    return r, table, t, btdf
 
 
 def _cell(
@@ -630,20 +733,26 @@ def _cell(
     threads: int | None,
 ) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
     """Reference and method errors of one layer, per incident angle."""
-    from .analytic import omega_perp, single_scatter_brdf_table
+    from .analytic import omega_perp, single_scatter_brdf_table, single_scatter_btdf_table
 
     stack = Stack([Layer(optical_depth=tau, albedo=albedo, g=g, n=n)], n_above=1.0, n_below=1.0)
     t_edges = np.linspace(0.0, 90.0, theta_o_bins + 1)
     p_edges = np.linspace(0.0, 180.0, phi_bins + 1)
     omega = omega_perp(t_edges, p_edges)
     single = single_scatter_brdf_table(stack, theta_i, t_edges, p_edges, _N_QUAD)
+    semi = stack.semi_infinite
+    single_t = (
+        np.zeros_like(single) if semi
+        else single_scatter_btdf_table(stack, theta_i, t_edges, p_edges, _N_QUAD)
+    )  # fmt: skip
     ref = _reference(
-        stack, theta_i, single, omega, mc_tolerance, table_tolerance, max_photons,
+        stack, theta_i, single, single_t, omega, mc_tolerance, table_tolerance, max_photons,
         max_cell_interactions, seed, theta_o_bins, phi_bins, threads,
     )  # fmt: skip
     methods: dict[str, dict[str, Any]] = {}
     r_single = np.sum(single * omega, axis=(1, 2))
-    methods["single"] = _method_errors(r_single, single, ref, omega)
+    t_single = np.sum(single_t * omega, axis=(1, 2))
+    methods["single"] = _method_errors(r_single, single, t_single, single_t, ref, omega, semi)
     methods["single"]["refused"] = np.zeros(theta_i.size, dtype=bool)
     methods["single"]["reason"] = [""] * theta_i.size
     diff = _diffusion_model(stack, theta_i, t_edges, p_edges)
@@ -652,11 +761,13 @@ def _cell(
         methods["diffusion"] = {
             "R": {"value": nan, "error": nan, "sigma": nan, "bound": nan},
             "table": {"error": nan, "sigma": nan, "bound": nan},
+            "T": {"value": nan, "error": nan, "sigma": nan, "bound": nan},
+            "T_table": {"error": nan, "sigma": nan, "bound": nan},
             "refused": np.ones(theta_i.size, dtype=bool),
             "reason": [diff] * theta_i.size,
         }
     else:
-        methods["diffusion"] = _method_errors(diff[0], diff[1], ref, omega)
+        methods["diffusion"] = _method_errors(*diff, ref, omega, semi)
         methods["diffusion"]["refused"] = np.zeros(theta_i.size, dtype=bool)
         methods["diffusion"]["reason"] = [""] * theta_i.size
     return ref, methods
@@ -973,8 +1084,9 @@ def error_estimate(
         ``n_below = n_above`` (the map's layers are in air on both sides).
     method : str
         A method of the map (:data:`METHODS`).
-    quantity : {"R", "table"}
-        Diffuse reflectance or the BRDF table.
+    quantity : {"R", "table", "T", "T_table"}
+        Diffuse reflectance, the BRDF table, diffuse transmittance or the BTDF table
+        (these two are 0 with no error for a semi-infinite layer).
     theta_i : float
         Incident polar angle, degrees.
 
@@ -1114,7 +1226,7 @@ def plot_map(
     converged = np.asarray(m.mc["converged"], dtype=bool)[..., theta_index]
     cmap = ListedColormap(list(_CLASS_COLORS))
     norm = BoundaryNorm([-0.5, 0.5, 1.5, 2.5], cmap.N)
-    labels = {"R": "R_diffuse", "table": "BRDF table"}
+    labels = {"R": "R_diffuse", "table": "BRDF table", "T": "T_diffuse", "T_table": "BTDF table"}
 
     panel_w, panel_h = 2.75, 2.35
     fig = Figure(figsize=(panel_w * len(cols) + 0.6, panel_h * len(rows) + 1.9))
@@ -1182,9 +1294,10 @@ def plot_map(
         "Where cheap models hold: relative error against Monte Carlo of one homogeneous layer "
         f"in air, \u03b8_i = {theta:g}\u00b0\n"
         "cell value = conservative error bound |error| + "
-        f"{s.get('uncertain_sigmas', UNCERTAIN_SIGMAS):g}\u03c3 in %; R_diffuse: relative "
-        "error of the total; BRDF table: \u03a9\u22a5-weighted RMS relative error "
-        f"({s.get('theta_o_bins')}\u00d7{s.get('phi_bins')} bins, MC noise subtracted)\n"
+        f"{s.get('uncertain_sigmas', UNCERTAIN_SIGMAS):g}\u03c3 in %; R_diffuse, T_diffuse: "
+        "relative error of the total; BRDF, BTDF table: \u03a9\u22a5-weighted RMS relative "
+        f"error ({s.get('theta_o_bins')}\u00d7{s.get('phi_bins')} bins, MC noise subtracted; "
+        "T = 0 exactly at \u03c4 = \u221e)\n"
         "single = exact direct single scattering; diffusion = dipole / slab multipole "
         "(refused outside its validity range). MC reference: rel. stderr "
         f"\u2264 {100 * s.get('mc_tolerance', math.nan):g}% or "

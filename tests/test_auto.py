@@ -174,3 +174,47 @@ def test_simplification_does_not_change_the_answer_beyond_tolerance():
     diff = abs(r_full.R_diffuse[0] - r_scene.R_diffuse[0])
     se = math.hypot(r_full.R_diffuse_stderr[0], r_scene.R_diffuse_stderr[0])
     assert diff < max(3 * se, 0.01 * r_full.R_diffuse[0])
+
+
+@pytest.mark.parametrize("albedo,tau,n", [(0.999, 3.0, 1.0), (0.999, 3.0, 1.4), (0.99, 10.0, 1.4)])
+def test_auto_holds_the_transmission_of_a_finite_slab_to_the_tolerance(albedo, tau, n):
+    """Below a finite slab "auto" answers for ``T_diffuse`` too, checked against
+    adding-doubling (iadpython, 24 quadrature points: its error here is far below 1e-3).
+
+    Diffusion's reflectance is within 4 % at a = 0.999, tau = 3 (the map bounds it there),
+    but its ``T_diffuse`` is 17 % high (9 % at n = 1.4): when the map charted only R and
+    the BRDF table, auto returned that at a 5 % tolerance. A cheap method must now meet
+    the tolerance in T as well; Monte Carlo must reach it in its standard error, and
+    agree with adding-doubling within 4 of them."""
+    iad = pytest.importorskip("iadpython")
+    tolerance = 0.05
+    stack = Stack([Layer(optical_depth=tau, albedo=albedo, g=0.0, n=n)])
+    res = solve(stack, [0.0], tolerance, max_photons=2_000_000, seed=5, **BINS)
+    s = iad.Sample(a=albedo, b=tau, g=0.0, n=n, quad_pts=24)
+    _, ut1, _, _ = s.rt()
+    t_exact = float(ut1 - s.unscattered_rt()[1])  # diffuse: less the unscattered beam
+    t = res.T_diffuse[0]
+    if res.method == "monte-carlo":
+        assert res.info["converged"] and "T_diffuse" in res.info["checked"], res.info
+        assert res.T_diffuse_stderr[0] <= tolerance * t
+        assert abs(t - t_exact) <= 4.0 * res.T_diffuse_stderr[0], (t, t_exact)
+    else:
+        assert abs(t - t_exact) <= tolerance * t_exact, (res.method, t, t_exact, res.info)
+    assert abs(res.ledger["closure"][0]) < 1e-12
+
+
+def test_auto_takes_a_map_without_transmission_as_refusing_it():
+    """A map that charts no transmission (version 1 of the format) bounds no cheap
+    method's T: a finite slab then gets Monte Carlo, a semi-infinite one is unaffected."""
+    from sss import stability
+
+    data = stability.packaged_map().to_dict()
+    data["version"] = 1
+    for entry in data["methods"].values():
+        del entry["T"], entry["T_table"]
+    old = stability.StabilityMap.from_dict(data)
+    assert np.all(np.isinf(old.bound("diffusion", "T")))
+    slab = Stack([Layer(optical_depth=30.0, albedo=0.999, g=0.0, n=1.4)])
+    assert choose(slab, [0.0], 0.05, old).method == "monte-carlo"
+    semi = chandrasekhar(0.999)
+    assert choose(semi, [0.0], 0.1, old).method == choose(semi, [0.0], 0.1).method

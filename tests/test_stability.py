@@ -96,6 +96,57 @@ def test_tiny_map_structure(tiny):
     assert "too thin" in tiny.methods["diffusion"]["reason"][0, 0, 1, 0, 0]
 
 
+def test_tiny_map_charts_the_transmission(tiny):
+    """The transmission reference is built like R's: exact direct single-scatter T plus
+    Monte Carlo of the rest; it agrees with the plain tally and is the less noisy."""
+    from sss.diffusion import dipole_slab
+
+    shape = (1, 1, 2, 2, 1)
+    for key in ("T_reference", "T_reference_stderr", "T_reference_rel_stderr", "T_diffuse",
+                "T_diffuse_stderr", "T_single_exact", "T_table_noise", "T_converged"):  # fmt: skip
+        assert tiny.mc[key].shape == shape, key
+    assert np.all(tiny.mc["T_reference"] > tiny.mc["T_single_exact"])
+    diff = tiny.mc["T_reference"] - tiny.mc["T_diffuse"]
+    assert np.all(np.abs(diff) < 5 * tiny.mc["T_diffuse_stderr"])
+    assert np.all(tiny.mc["T_reference_stderr"] <= tiny.mc["T_diffuse_stderr"] * (1 + 1e-9))
+    single = tiny.methods["single"]["T"]
+    assert np.array_equal(single["value"], tiny.mc["T_single_exact"])
+    # single scattering misses the multiply scattered light: its T error is negative
+    assert np.all(single["error"] < 0)
+    # the one cell diffusion takes (a = 0.9, tau = 3): the slab model's T_diffuse
+    t_model = float(np.atleast_1d(dipole_slab(layer(3.0, 0.9), [0.0]).T_diffuse)[0])
+    assert tiny.methods["diffusion"]["T"]["value"][0, 0, 1, 1, 0] == t_model
+    ref = tiny.mc["T_reference"][0, 0, 1, 1, 0]
+    assert tiny.methods["diffusion"]["T"]["error"][0, 0, 1, 1, 0] == pytest.approx(
+        (t_model - ref) / ref, rel=1e-12
+    )
+
+
+def test_a_semi_infinite_cell_transmits_nothing_and_errs_in_nothing():
+    semi = sm.compute_map([0.9], [INF], [0.0], [1.0], theta_i=(0.0,), mc_tolerance=0.05,
+                          max_photons=20_000, table_tolerance=None)  # fmt: skip
+    assert semi.mc["T_reference"].item() == 0.0 and semi.mc["T_diffuse"].item() == 0.0
+    for method in sm.METHODS:
+        for q in ("T", "T_table"):
+            assert semi.methods[method][q]["bound"].item() == 0.0, (method, q)
+            assert semi.bound(method, q).item() == 0.0
+
+
+def test_a_version_1_map_reads_with_its_transmission_uncharted(tiny):
+    data = tiny.to_dict()
+    data["version"] = 1
+    for entry in data["methods"].values():
+        del entry["T"], entry["T_table"]
+    old = sm.StabilityMap.from_dict(data)
+    for method in sm.METHODS:
+        assert np.array_equal(old.bound(method, "R"), tiny.bound(method, "R"))
+        for q in ("T", "T_table"):
+            assert np.all(np.isinf(old.bound(method, q)))
+    data["version"] = 3
+    with pytest.raises(ValueError, match="version"):
+        sm.StabilityMap.from_dict(data)
+
+
 def test_json_round_trip(tiny, tmp_path):
     path = tiny.save(tmp_path / "map.json")
 
@@ -200,7 +251,7 @@ def test_error_estimate_checks_its_arguments(tiny):
     with pytest.raises(ValueError, match="method"):
         sm.error_estimate(tiny, layer(1.0, 0.5), "kubelka-munk")
     with pytest.raises(ValueError, match="quantity"):
-        sm.error_estimate(tiny, layer(1.0, 0.5), "single", "T")
+        sm.error_estimate(tiny, layer(1.0, 0.5), "single", "BTDF")
     with pytest.raises(ValueError, match="Stack"):
         sm.error_estimate(tiny, "not a stack", "single")
 
@@ -220,7 +271,7 @@ def test_plot_map_writes_a_png(tiny, tmp_path):
     out = sm.plot_map(tiny, tmp_path / "map.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="quantity"):
-        sm.plot_map(tiny, tmp_path / "x.png", quantities=("T",))
+        sm.plot_map(tiny, tmp_path / "x.png", quantities=("BTDF",))
 
 
 def test_cli_refuses_to_install_a_quick_map():
