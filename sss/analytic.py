@@ -16,7 +16,9 @@ direction in each layer, with cosine ``m_k`` and sine ``s_k = n_ext sin(theta) /
 or none (total internal reflection, TIR) past the critical angle ``arcsin(n_k / n_ext)``.
 Cosines come from :func:`sss.fresnel.refracted_cos`, Fresnel factors from
 :func:`sss.fresnel.fresnel_reflectance` and the phase function from
-:func:`sss.phase.hg_density`, all scalar numba functions: the single-scattering integrand
+:func:`sss.phase.hg_density`, through their compiled forms (``_refracted_cos``,
+``_fresnel_reflectance``, ``_hg_density``: the same code without the argument checks of
+the public functions): the single-scattering integrand
 is written once, as scalar numba kernels, and both the point functions and the tables
 run it (the tables at their quadrature nodes, without a Python call per node).
 
@@ -47,8 +49,8 @@ from numba import njit, prange
 from numpy.polynomial.legendre import leggauss
 from numpy.typing import ArrayLike, NDArray
 
-from .fresnel import fresnel_reflectance, reflectance, refracted_cos
-from .phase import hg_density
+from .fresnel import _fresnel_reflectance, _refracted_cos, reflectance
+from .phase import _hg_density
 from .stack import Stack, check_stack
 
 __all__ = [
@@ -178,7 +180,7 @@ def _directions(cos_ext, sin_ext, n_ext, n, from_top, cos, sin, exists):
     m = n.size
     for j in range(m):
         # Same index: the outside cosine itself (refracted_cos would lose it near grazing).
-        c = cos_ext if n[j] == n_ext else refracted_cos(cos_ext, n_ext, n[j])
+        c = cos_ext if n[j] == n_ext else _refracted_cos(cos_ext, n_ext, n[j])
         if c >= 0.0:
             cos[j] = c
             sin[j] = min(n_ext * sin_ext / n[j], 1.0)
@@ -235,7 +237,7 @@ def _internal_directions(
 @njit(cache=True, error_model="numpy")
 def _transmittance(cos_from, n_from, n_to):
     """Unpolarized power transmittance ``1 - F`` of one crossing."""
-    return 1.0 - fresnel_reflectance(cos_from, n_from, n_to)
+    return 1.0 - _fresnel_reflectance(cos_from, n_from, n_to)
 
 
 @njit(cache=True, error_model="numpy")
@@ -407,7 +409,7 @@ def _scatter_term(coef, pp, qq, g, cos_phi, reflect):
     ``pp - qq cos_phi`` for transmission (the forward beam at ``phi = 180`` gives 1).
     """
     cos_t = -(pp + qq * cos_phi) if reflect else pp - qq * cos_phi
-    return coef * hg_density(min(max(cos_t, -1.0), 1.0), g)
+    return coef * _hg_density(min(max(cos_t, -1.0), 1.0), g)
 
 
 @njit(cache=True, error_model="numpy")

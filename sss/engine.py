@@ -23,7 +23,7 @@ import numpy as np
 from . import kernel
 from .analytic import omega_perp
 from .escape import escape_tables
-from .fresnel import fresnel_reflectance
+from .fresnel import _fresnel_reflectance
 from .result import Result
 from .rng import RNG_NAME
 from .stack import Stack, check_stack
@@ -1078,7 +1078,7 @@ def _assemble(
     T_diffuse, T_diffuse_se = scalar(kernel.S_T_DIFFUSE)
     abs_mean, abs_se = _mean_stderr(absorbed[:, :, 0], absorbed[:, :, 1], N)
     R_specular = np.array(
-        [[fresnel_reflectance(float(c), p.n[0], p.n[1]) for c in p.cos_i] for p in plans]
+        [[_fresnel_reflectance(float(c), p.n[0], p.n[1]) for c in p.cos_i] for p in plans]
     )
     gain = scal[..., kernel.S_ROULETTE_GAIN] / N
     loss = scal[..., kernel.S_ROULETTE_LOSS] / N

@@ -42,9 +42,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .fresnel import fresnel_crossing, fresnel_fraction
+from .fresnel import _fresnel_crossing, _fresnel_fraction
 from .nee import nee_event
-from .phase import hg_sample
+from .phase import _hg_sample
 from .rng import exponential, stream_tuple, uniform
 
 __all__ = [
@@ -194,7 +194,7 @@ def scatter(st, ux: float, uy: float, uz: float, g: float):
     in the near-normal BTDF bins of media with ``g >= 0.999``.)
     """
     xi, st = uniform(st)
-    ct = hg_sample(xi, g)
+    ct = _hg_sample(xi, g)
     xi, st = uniform(st)
     cp, sp = _cos_sin_psi(xi)
     sin_t = np.sqrt(max(0.0, 1.0 - ct * ct))
@@ -275,7 +275,7 @@ def walk_chunk(
     n_layers = tau.shape[0]
     # Specular reflection at the top is taken deterministically: every packet enters
     # with the transmitted weight, refracted into layer 0.
-    r_spec, m0 = fresnel_crossing(cos_i, n[0], n[1])
+    r_spec, m0 = _fresnel_crossing(cos_i, n[0], n[1])
     w_in = 1.0 - r_spec
     if w_in <= 0.0:
         return
@@ -371,7 +371,7 @@ def walk_chunk(
             eta = eta_down[layer] if down else eta_up[layer]  # n1 / n2
             c_out = abs(uz)
             if eta != 1.0:
-                num, den, c_t = fresnel_fraction(c_out, eta)
+                num, den, c_t = _fresnel_fraction(c_out, eta)
                 reflect = c_t < 0.0  # total internal reflection draws no number
                 if not reflect:
                     xi, st = uniform(st)

@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .phase import hg_density
+from .phase import _hg_density
 
 __all__ = ["nee_event", "F_M", "F_S", "F_A", "F_T_UP", "F_TD_UP", "F_R_UP", "F_R_DN"]
 
@@ -111,8 +111,8 @@ def nee_event(
             a = ux * s * cos_phi[ip]
             b = uy * s * sin_phi[ip]
             # internal direction (s cos(phi), +-s sin(phi), -m) going up, (..., +m) down
-            p_up = hg_density(a + b - c, g) + hg_density(a - b - c, g)
-            p_dn = hg_density(a + b + c, g) + hg_density(a - b + c, g)
+            p_up = _hg_density(a + b - c, g) + _hg_density(a - b - c, g)
+            p_dn = _hg_density(a + b + c, g) + _hg_density(a - b + c, g)
             val = scale * (p_up * e_up + p_dn * e_dn)
             buf[it, ip] += val
             order_out[ko, it, ip] += val

@@ -43,29 +43,52 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike, NDArray
 
-from .stack import _real
+from .stack import _real_array, _real_in
 
 __all__ = ["hg_density", "hg_sample", "hg_sample_array"]
 
 _INV_4PI = 1.0 / (4.0 * np.pi)
 
+# Allowed ranges of the arguments: the text of the messages and the test, for a float or
+# elementwise for an array (False for NaN).
+_G = ("(-1, 1)", lambda x: (x > -1.0) & (x < 1.0))
+_XI = ("[0, 1]", lambda x: (x >= 0.0) & (x <= 1.0))
+_COS_T = ("[-1, 1]", lambda x: (x >= -1.0) & (x <= 1.0))
+
 
 @njit(cache=True, error_model="numpy", fastmath=False)
-def hg_density(cos_t, g):
+def _hg_density(cos_t, g):
+    """:func:`hg_density` without the argument checks, for compiled callers (the walk's
+    next-event tallies, :mod:`sss.analytic`); ``cos_t`` a float or an array."""
+    a = np.abs(g)
+    c = cos_t * np.sign(g)
+    t = (1.0 - a) * (1.0 - a) + 2.0 * a * (1.0 - c)
+    return (1.0 - a) * (1.0 + a) * _INV_4PI / (t * np.sqrt(t))  # t^1.5 without a pow()
+
+
+def hg_density(cos_t: ArrayLike, g: float) -> float | NDArray[np.float64]:
     """Henyey-Greenstein density in 1/sr.
 
     Parameters
     ----------
-    cos_t : float or numpy.ndarray
-        Cosine of the scattering angle (-1..1).
+    cos_t : float or array_like
+        Cosine of the scattering angle (dimensionless), in [-1, 1].
     g : float
-        Asymmetry parameter (mean cosine), in (-1, 1).
+        Asymmetry parameter (mean cosine, dimensionless), in (-1, 1).
 
     Returns
     -------
     float or numpy.ndarray
-        ``(1 - g^2) / (4 pi (1 + g^2 - 2 g cos_t)^(3/2))``.
+        ``(1 - g^2) / (4 pi (1 + g^2 - 2 g cos_t)^(3/2))`` in 1/sr: a float for a number
+        ``cos_t`` (or a 0-d array), an array of its shape for an array (or a list).
+
+    Raises
+    ------
+    ValueError
+        When ``g`` is outside (-1, 1) or a ``cos_t`` outside [-1, 1] (NaN included), or
+        either is not a number (a string, a bool, a list for ``g``), naming it.
 
     Notes
     -----
@@ -76,28 +99,16 @@ def hg_density(cos_t, g):
     value at the peak (1e-10 at ``|g| = 0.999``) and gives inf for ``|g|`` within an ulp
     of 1, where this one stays finite.
     """
-    a = np.abs(g)
-    c = cos_t * np.sign(g)
-    t = (1.0 - a) * (1.0 - a) + 2.0 * a * (1.0 - c)
-    return (1.0 - a) * (1.0 + a) * _INV_4PI / (t * np.sqrt(t))  # t^1.5 without a pow()
+    gg = _real_in("g", g, *_G)
+    if isinstance(cos_t, (np.ndarray, list, tuple)):
+        return _hg_density(_real_array("cos_t", cos_t, *_COS_T), gg)
+    return float(_hg_density(_real_in("cos_t", cos_t, *_COS_T), gg))
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def hg_sample(xi: float, g: float) -> float:
-    """Cosine of a Henyey-Greenstein scattering angle from a uniform number ``xi``.
-
-    Parameters
-    ----------
-    xi : float
-        Uniform random number in [0, 1].
-    g : float
-        Asymmetry parameter in (-1, 1).
-
-    Returns
-    -------
-    float
-        ``cos T`` in [-1, 1], distributed with density :func:`hg_density`.
-    """
+def _hg_sample(xi: float, g: float) -> float:
+    """:func:`hg_sample` without the argument checks, for compiled callers (the walk's
+    :func:`sss.kernel.scatter`)."""
     # u = 1 + g s with s = 2 xi - 1 (see the module docstring). For xi >= 1/2 the same
     # expressions are evaluated with (g, xi) -> (-g, 1 - xi) and the sign of the result
     # flipped, which is the second form of the docstring; the choice is made on the
@@ -113,13 +124,37 @@ def hg_sample(xi: float, g: float) -> float:
     return min(1.0, max(-1.0, c))
 
 
+def hg_sample(xi: float, g: float) -> float:
+    """Cosine of a Henyey-Greenstein scattering angle from a uniform number ``xi``.
+
+    Parameters
+    ----------
+    xi : float
+        Uniform random number in [0, 1].
+    g : float
+        Asymmetry parameter (mean cosine, dimensionless), in (-1, 1).
+
+    Returns
+    -------
+    float
+        ``cos T`` in [-1, 1], distributed with density :func:`hg_density`.
+
+    Raises
+    ------
+    ValueError
+        When ``xi`` is outside [0, 1] or ``g`` outside (-1, 1) (NaN included), or either
+        is not a number (arrays go to :func:`hg_sample_array`), naming it.
+    """
+    return _hg_sample(_real_in("xi", xi, *_XI), _real_in("g", g, *_G))
+
+
 @njit(cache=True, error_model="numpy", fastmath=False)
 def _sample_loop(xi, g, out):
     for k in range(xi.size):
-        out[k] = hg_sample(xi[k], g)
+        out[k] = _hg_sample(xi[k], g)
 
 
-def hg_sample_array(xi: np.ndarray, g: float) -> np.ndarray:
+def hg_sample_array(xi: ArrayLike, g: float) -> NDArray[np.float64]:
     """Vectorized :func:`hg_sample` over an array of uniform numbers.
 
     Parameters
@@ -139,15 +174,8 @@ def hg_sample_array(xi: np.ndarray, g: float) -> np.ndarray:
     ValueError
         When a ``xi`` is outside [0, 1] (or NaN) or ``g`` outside (-1, 1), naming it.
     """
-    if not -1.0 < _real("", "g", g, "(-1, 1)") < 1.0:  # a real number, not NaN
-        raise ValueError(f"g = {g!r} outside allowed range (-1, 1)")
-    arr = np.asarray(xi)
-    if arr.dtype.kind not in "iuf":
-        raise ValueError(f"xi must be an array of numbers in allowed range [0, 1], got {xi!r}")
-    xi = np.ascontiguousarray(arr, dtype=np.float64)
-    bad = xi[~((xi >= 0.0) & (xi <= 1.0))]
-    if bad.size:
-        raise ValueError(f"xi = {bad[0]!r} outside allowed range [0, 1]")
-    out = np.empty(xi.size)
-    _sample_loop(xi.ravel(), float(g), out)
-    return out.reshape(xi.shape)
+    gg = _real_in("g", g, *_G)
+    x = _real_array("xi", xi, *_XI)
+    out = np.empty(x.size)
+    _sample_loop(x.ravel(), gg, out)
+    return out.reshape(x.shape)

@@ -74,6 +74,35 @@ def _real(where: str, name: str, value, allowed: str) -> float:
     return x
 
 
+def _real_in(name: str, value, allowed: str, inside: Callable[[float], bool]) -> float:
+    """``value`` as a float (:func:`_real`) for which ``inside`` holds; ValueError naming
+    ``name`` and the ``allowed`` range (its text) otherwise."""
+    x = _real("", name, value, allowed)
+    if not inside(x):
+        raise ValueError(f"{name} = {x!r} outside allowed range {allowed}")
+    return x
+
+
+def _real_array(name: str, value, allowed: str, inside: Callable) -> np.ndarray:
+    """``value`` as a C-contiguous float64 array: array_like of real numbers (an integer
+    or float dtype; not bools, strings, complex or objects), ``inside`` (elementwise, False
+    for NaN) true everywhere; ValueError naming ``name``, the ``allowed`` range and the
+    first value outside it otherwise."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):  # ragged nesting
+        arr = np.asarray(None)
+    if arr.dtype.kind not in "iuf":
+        raise ValueError(
+            f"{name} must be an array of numbers in allowed range {allowed}, got {value!r}"
+        )
+    x = np.asarray(arr, dtype=np.float64, order="C")
+    bad = x[~inside(x)]
+    if bad.size:
+        raise ValueError(f"{name} = {float(bad[0])!r} outside allowed range {allowed}")
+    return x
+
+
 def _check_number(name: str, value, index: int | None, allowed: str) -> float:
     return _real(f"{_where(index)}: ", name, value, allowed)
 

@@ -362,7 +362,7 @@ def _turn(seed, stream, ux, uy, uz, g):
         from numba import njit
 
         from sss.kernel import scatter
-        from sss.phase import hg_sample
+        from sss.phase import _hg_sample
         from sss.rng import stream_tuple, uniform
 
         @njit
@@ -370,7 +370,7 @@ def _turn(seed, stream, ux, uy, uz, g):
             state = stream_tuple(seed, stream)
             nux, nuy, nuz, _ = scatter(state, ux, uy, uz, g)
             xi, _ = uniform(state)
-            return nux, nuy, nuz, hg_sample(xi, g)
+            return nux, nuy, nuz, _hg_sample(xi, g)
 
         _TURN = turn
     return _TURN(seed, stream, ux, uy, uz, g)

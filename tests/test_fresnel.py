@@ -351,43 +351,114 @@ def test_wrapper_shapes_and_types():
 
 BAD_COS = [-1e-12, -0.5, 1.0 + 1e-12, 2.0, math.nan]
 BAD_N = [0.0, -1.5, math.inf, math.nan]
+# not numbers: each raised a numba TypingError in the scalar functions, or was read as a
+# number (a str, a bool) or compared with one (TypeError) in the others
+NOT_NUMBERS = ["0.5", None, [0.5], True, 0.5j, np.array([0.5])]
+SCALAR_FUNCS = [refracted_cos, fresnel_crossing, fresnel_sp, fresnel_reflectance]
 
 
 @pytest.mark.parametrize("func", [reflectance, reflectance_sp, transmittance, refracted_cosine])
 @pytest.mark.parametrize("cos_i", BAD_COS)
 def test_invalid_cos_raises(func, cos_i):
-    with pytest.raises(ValueError, match=r"cos_i must lie in \[0, 1\]"):
+    with pytest.raises(ValueError, match=r"cos_i = .* outside allowed range \[0, 1\]"):
         func(cos_i, 1.0, 1.5)
-    with pytest.raises(ValueError, match=r"cos_i must lie in \[0, 1\]"):
+    with pytest.raises(ValueError, match=r"cos_i = .* outside allowed range \[0, 1\]"):
         func(np.array([0.5, cos_i]), 1.0, 1.5)
 
 
 @pytest.mark.parametrize("func", [reflectance, reflectance_sp, transmittance, refracted_cosine])
 @pytest.mark.parametrize("n", BAD_N)
 def test_invalid_index_raises(func, n):
-    with pytest.raises(ValueError, match=r"n1, n2 must lie in \(0, inf\)"):
+    with pytest.raises(ValueError, match=r"n1 = .* outside allowed range \(0, inf\)"):
         func(0.5, n, 1.5)
-    with pytest.raises(ValueError, match=r"n1, n2 must lie in \(0, inf\)"):
+    with pytest.raises(ValueError, match=r"n2 = .* outside allowed range \(0, inf\)"):
         func(0.5, 1.0, np.array([1.5, n]))
+
+
+@pytest.mark.parametrize("func", [reflectance, reflectance_sp, transmittance, refracted_cosine])
+def test_array_functions_refuse_what_is_not_numbers(func):
+    """A str ("0.5") or a bool was read as a number, silently."""
+    for bad in ("0.5", None, ["a"], np.array([True]), [0.5, 1j]):
+        with pytest.raises(ValueError, match=r"cos_i must be an array of numbers in allowed"):
+            func(bad, 1.0, 1.5)
+        with pytest.raises(ValueError, match=r"n2 must be an array of numbers in allowed"):
+            func(0.5, 1.0, bad)
+
+
+@pytest.mark.parametrize("func", SCALAR_FUNCS)
+def test_scalar_functions_check_their_arguments(func):
+    """cos_i = 2 or n1 = -1 gave numbers (a reflectance of 280), NaN gave NaN, and a str
+    or a list a numba TypingError; valid numbers of any real type still work."""
+    for bad in BAD_COS:
+        with pytest.raises(ValueError, match=r"cos_i = .* outside allowed range \[0, 1\]"):
+            func(bad, 1.0, 1.5)
+    for bad in BAD_N:
+        with pytest.raises(ValueError, match=r"n1 = .* outside allowed range \(0, inf\)"):
+            func(0.5, bad, 1.5)
+        with pytest.raises(ValueError, match=r"n2 = .* outside allowed range \(0, inf\)"):
+            func(0.5, 1.5, bad)
+    for bad in NOT_NUMBERS:
+        with pytest.raises(ValueError, match=r"cos_i must be a number in allowed range \[0, 1\]"):
+            func(bad, 1.0, 1.5)
+        with pytest.raises(ValueError, match=r"n1 must be a number in allowed range \(0, inf\)"):
+            func(0.5, bad, 1.5)
+    assert func(np.float32(0.5), 1, np.float64(1.5)) == func(0.5, 1.0, 1.5)
+
+
+def test_fraction_checks_its_arguments():
+    for bad in BAD_COS:
+        with pytest.raises(ValueError, match=r"cos_i = .* outside allowed range \[0, 1\]"):
+            fresnel_fraction(bad, 1.5)
+    for bad in BAD_N:
+        with pytest.raises(ValueError, match=r"eta = .* outside allowed range \(0, inf\)"):
+            fresnel_fraction(0.5, bad)
+    for bad in NOT_NUMBERS:
+        with pytest.raises(ValueError, match=r"eta must be a number in allowed range"):
+            fresnel_fraction(0.5, bad)
+
+
+def test_scalar_functions_run_their_compiled_twins():
+    """The public scalar functions are checks in front of the compiled functions the walk
+    and sss.analytic call: the same numbers."""
+    from sss import fresnel
+
+    rng = np.random.default_rng(3)
+    for c, n1, n2 in rng.uniform((0.0, 0.5, 0.5), (1.0, 3.0, 3.0), size=(50, 3)):
+        for name in ("refracted_cos", "fresnel_crossing", "fresnel_sp", "fresnel_reflectance"):
+            assert getattr(fresnel, name)(c, n1, n2) == getattr(fresnel, "_" + name)(c, n1, n2)
+        assert fresnel_fraction(c, n1 / n2) == fresnel._fresnel_fraction(c, n1 / n2)
 
 
 @pytest.mark.parametrize("n", BAD_N)
 def test_critical_angle_invalid_index_raises(n):
-    with pytest.raises(ValueError, match=r"n1, n2 must lie in \(0, inf\)"):
+    with pytest.raises(ValueError, match=r"n1 = .* outside allowed range \(0, inf\)"):
         critical_angle(n, 1.0)
-    with pytest.raises(ValueError, match=r"n1, n2 must lie in \(0, inf\)"):
+    with pytest.raises(ValueError, match=r"n2 = .* outside allowed range \(0, inf\)"):
         critical_angle(1.5, n)
+
+
+def test_critical_angle_refuses_what_is_not_a_number():
+    """A str or a list raised a bare TypeError of a comparison, an array a TypeError or an
+    ambiguous truth value, True was index 1 and 10**400 an OverflowError."""
+    for bad in NOT_NUMBERS + [np.array([1.5, 2.0])]:
+        with pytest.raises(ValueError, match=r"n1 must be a number in allowed range \(0, inf\)"):
+            critical_angle(bad, 1.0)
+        with pytest.raises(ValueError, match=r"n2 must be a number in allowed range \(0, inf\)"):
+            critical_angle(1.5, bad)
+    with pytest.raises(ValueError, match=r"n1 = about 1e\+400 outside allowed range"):
+        critical_angle(10**400, 1.0)
+    assert critical_angle(np.float32(1.5), 1) == critical_angle(1.5, 1.0)
 
 
 @pytest.mark.parametrize("cos_i", BAD_COS)
 def test_conductor_invalid_cos_raises(cos_i):
-    with pytest.raises(ValueError, match=r"cos_i must lie in \[0, 1\]"):
+    with pytest.raises(ValueError, match=r"cos_i = .* outside allowed range \[0, 1\]"):
         conductor_reflectance(cos_i, 1.0, 0.2 + 3j)
 
 
 @pytest.mark.parametrize("n1", BAD_N)
 def test_conductor_invalid_n1_raises(n1):
-    with pytest.raises(ValueError, match=r"n1 must lie in \(0, inf\)"):
+    with pytest.raises(ValueError, match=r"n1 = .* outside allowed range \(0, inf\)"):
         conductor_reflectance(0.5, n1, 0.2 + 3j)
 
 
@@ -395,3 +466,104 @@ def test_conductor_invalid_n1_raises(n1):
 def test_conductor_invalid_n2_raises(n2):
     with pytest.raises(ValueError, match=r"n2 = n \+ i k must have n in \(0, inf\)"):
         conductor_reflectance(0.5, 1.0, n2)
+
+
+def test_conductor_refuses_what_is_not_numbers():
+    """cos_i = "0.5" and n2 = "1+1j" were read as numbers and True as n1 = 1; n1 = "a" or
+    [1.0] raised a bare TypeError of a comparison."""
+    for bad in ("0.5", None, ["a"], True):
+        with pytest.raises(ValueError, match=r"cos_i must be an array of numbers in allowed"):
+            conductor_reflectance(bad, 1.0, 0.2 + 3j)
+    for bad in NOT_NUMBERS:
+        with pytest.raises(ValueError, match=r"n1 must be a number in allowed range \(0, inf\)"):
+            conductor_reflectance(0.5, bad, 0.2 + 3j)
+    for bad in ("1+1j", None, True, ["a"]):
+        with pytest.raises(ValueError, match=r"n2 = n \+ i k must be a number or an array"):
+            conductor_reflectance(0.5, 1.0, bad)
+
+
+def test_seed_formula_checks_its_arguments():
+    """A negative mu or an angle past pi/2 gave numbers, a str mu a numpy TypeError."""
+    with pytest.raises(ValueError, match=r"theta_i = 2.0 outside allowed range \[0, pi/2\]"):
+        seed_fresnel(np.array([0.5, 2.0]), 1.5)
+    for bad in (0.0, -1.5, math.inf, math.nan):
+        with pytest.raises(ValueError, match=r"mu = .* outside allowed range \(0, inf\)"):
+            seed_fresnel(0.5, bad)
+    with pytest.raises(ValueError, match=r"mu must be an array of numbers in allowed range"):
+        seed_fresnel(0.5, "1.5")
+
+
+# --- the float range ----------------------------------------------------------------------
+
+HUGE_RATIOS = [1e155, 1e160, 1e200, 1e300, 1.7e308]
+
+
+@pytest.mark.parametrize("ratio", HUGE_RATIOS)
+def test_normal_incidence_beyond_squared_ratio_overflow(ratio):
+    """Past a ratio of about 1e154 its square overflows, and at normal incidence
+    ``inf * (1 - cos_i^2) = inf * 0`` was NaN: every function gave NaN there. The limit is
+    straight transmission and ``F = ((n1 - n2)/(n1 + n2))^2`` (1 to double precision)."""
+    for n1, n2 in ((ratio, 1.0), (1.0, ratio), (1.0, 1.0 / ratio), (1e-300 * ratio, 1e-300)):
+        limit = ((n1 - n2) / (n1 + n2)) ** 2
+        assert refracted_cos(1.0, n1, n2) == 1.0
+        assert refracted_cosine(np.array([1.0]), n1, n2)[0] == 1.0
+        assert fresnel_reflectance(1.0, n1, n2) == limit
+        assert reflectance(1.0, n1, n2) == limit
+        assert fresnel_sp(1.0, n1, n2) == (limit, limit)
+        assert reflectance_sp(1.0, n1, n2) == (limit, limit)
+        assert fresnel_crossing(1.0, n1, n2) == (limit, 1.0)
+        assert transmittance(1.0, n1, n2) == 1.0 - limit
+        # off normal incidence: total internal reflection one way, transmission the other
+        assert reflectance(0.5, n1, n2) == 1.0 and np.isfinite(refracted_cos(0.5, n1, n2))
+
+
+@pytest.mark.parametrize("eta", [1e78, 1e100, 1e155, 1e300])
+def test_fraction_beyond_fourth_power_overflow(eta):
+    """The fraction's squares B^2 D^2 ~ eta^4 overflow past eta ~ 1e77: inf / inf at
+    normal incidence (NaN past 1e154); it falls back to the amplitude form there."""
+    num, den, ct = fresnel_fraction(1.0, eta)
+    r, ct2 = fresnel_crossing(1.0, eta, 1.0)
+    assert (num / den, ct) == (r, ct2) == (((eta - 1.0) / (eta + 1.0)) ** 2, 1.0)
+    assert 0.0 < den < math.inf
+    assert fresnel_fraction(1.0, 1.0 / eta)[0] / fresnel_fraction(1.0, 1.0 / eta)[1] == r
+
+
+def test_fraction_where_its_squares_underflow():
+    """Matched indices at grazing incidence: the squares underflow to den = 0, which the
+    fraction took for the grazing limit F = 1 of an interface; there is none (F = 0, as
+    fresnel_crossing says). Tiny ratios and cosines keep the same F as the amplitudes."""
+    for c, eta in ((0.0, 1.0), (1e-200, 1.0), (1e-100, 1.0), (1e-170, 1e-300), (0.0, 1e-200)):
+        num, den, ct = fresnel_fraction(c, eta)
+        r, ct2 = fresnel_crossing(c, eta, 1.0)
+        assert den > 0.0 and num / den == r and ct == ct2
+
+
+def test_huge_indices_keep_their_ratio():
+    """Indices near the float maximum made n1 c_1 + n2 c_2 overflow: F = 0 for 1e308 and
+    1.7e308 (it is 0.067); only the ratio matters."""
+    for c in (1.0, 0.5, 1e-3):
+        for n1, n2 in ((1e308, 1.7e308), (1.7e308, 1e308)):
+            expect = fresnel_sp(c, 0.25 * n1, 0.25 * n2)  # exact scaling, in range
+            assert fresnel_sp(c, n1, n2) == expect
+            assert reflectance(c, n1, n2) == reflectance(c, 0.25 * n1, 0.25 * n2)
+            np.testing.assert_allclose(expect, fresnel_sp(c, 1.0, n2 / n1), rtol=1e-13)
+        assert fresnel_sp(c, 1.7e308, 5e-324) == (1.0, 1.0)  # n2 / n1 underflows to 0
+
+
+def test_conductor_beyond_the_float_range():
+    """(n1 / n2)^2 overflowed for ratios past 1e154 (NaN at every angle), n2 / n1 past the
+    float range too; the limits are a perfect mirror. Matched real indices are no
+    interface (0; it gave NaN at grazing incidence and ~1 near it)."""
+    c = np.array([0.0, 1e-9, 0.3, 0.5, 1.0 - 1e-16, 1.0])
+    with np.errstate(over="raise", divide="raise", invalid="raise"):  # none leaks out
+        for n1, n2 in ((1.0, 1e-200 + 0j), (1.0, 1e-200 + 1e-200j), (1e300, 1e-300 + 0j)):
+            np.testing.assert_array_equal(conductor_reflectance(c, n1, n2), 1.0)
+        for n1, n2 in ((1e-300, 1e300 + 1j), (1e-10, 1e300 + 1e300j), (1.0, 1e300 + 0j)):
+            np.testing.assert_allclose(conductor_reflectance(c, n1, n2), 1.0, rtol=1e-15)
+        for n in (1.0, 1.5):
+            np.testing.assert_array_equal(conductor_reflectance(c, n, complex(n, 0.0)), 0.0)
+        np.testing.assert_allclose(
+            conductor_reflectance(c, 1e300, 1.5e300 + 2e300j),
+            conductor_reflectance(c, 1.0, 1.5 + 2j),
+            rtol=1e-15,
+        )

@@ -379,3 +379,72 @@ def test_sample_array_validates_xi_and_g():
     xi = np.array([[0.0, 0.25], [0.75, 1.0]])
     np.testing.assert_array_equal(hg_sample_array(xi, np.float32(0.5)), hg_sample_array(xi, 0.5))
     assert hg_sample_array([], 0.5).shape == (0,)
+
+
+NOT_NUMBERS = ["0.5", None, [0.5], True, 0.5j, np.array([0.5])]
+
+
+def test_density_checks_its_arguments():
+    """g = 3 gave a negative density, cos_t = 2 NaN, NaN passed through, and a str or a
+    list for g (or a str for cos_t) raised a numba TypingError."""
+    for bad in (1.0, -1.0, 3, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"g = .* outside allowed range \(-1, 1\)"):
+            hg_density(0.5, bad)
+        with pytest.raises(ValueError, match=r"g = .* outside allowed range \(-1, 1\)"):
+            hg_density(np.array([0.5]), bad)
+    for bad in (1.5, -1.0 - 1e-15, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"cos_t = .* outside allowed range \[-1, 1\]"):
+            hg_density(bad, 0.3)
+        with pytest.raises(ValueError, match=r"cos_t = .* outside allowed range \[-1, 1\]"):
+            hg_density(np.array([[0.5, bad]]), 0.3)
+    for bad in NOT_NUMBERS:
+        with pytest.raises(ValueError, match=r"g must be a number in allowed range \(-1, 1\)"):
+            hg_density(0.5, bad)
+    for bad in ("0.5", None, True, 0.5j):
+        with pytest.raises(ValueError, match=r"cos_t must be a number in allowed range \[-1, 1\]"):
+            hg_density(bad, 0.3)
+    for bad in (["a"], np.array([True]), [0.5, 1j], [[0.5], [0.5, 0.5]]):
+        with pytest.raises(ValueError, match=r"cos_t must be an array of numbers in allowed"):
+            hg_density(bad, 0.3)
+
+
+def test_density_accepts_numbers_and_arrays():
+    """Floats, ints and numpy scalars give a float, arrays (and lists) an array of their
+    shape, the same numbers as the compiled function the walk and sss.analytic call."""
+    from sss.phase import _hg_density
+
+    c = np.array([[-1.0, -0.3, 0.0], [0.2, 0.9, 1.0]])
+    for g in (0.0, 0.7, -0.95, np.float32(0.5), 0):
+        out = hg_density(c, g)
+        assert out.shape == c.shape
+        np.testing.assert_array_equal(out, _hg_density(c, float(g)))
+        np.testing.assert_array_equal(hg_density(c.tolist(), g), out)
+        np.testing.assert_array_equal(hg_density(c.T, g), out.T)  # not C-contiguous
+        for k in range(c.size):
+            x = hg_density(float(c.flat[k]), g)
+            assert isinstance(x, float) and x == out.flat[k] == _hg_density(c.flat[k], float(g))
+    assert hg_density(1, 0) == hg_density(np.float32(1.0), 0.0) == 1.0 / (4.0 * math.pi)
+    assert hg_density([], 0.3).shape == (0,)
+
+
+def test_sample_checks_its_arguments():
+    """xi = 2 or g = 1 were clamped to a pole (cos T = 1), silently, and a str or an array
+    raised a numba TypingError."""
+    for bad in (1.5, -0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"xi = .* outside allowed range \[0, 1\]"):
+            hg_sample(bad, 0.3)
+    for bad in (1.0, -1.0, 3, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"g = .* outside allowed range \(-1, 1\)"):
+            hg_sample(0.5, bad)
+    for bad in NOT_NUMBERS:
+        with pytest.raises(ValueError, match=r"xi must be a number in allowed range \[0, 1\]"):
+            hg_sample(bad, 0.3)
+        with pytest.raises(ValueError, match=r"g must be a number in allowed range \(-1, 1\)"):
+            hg_sample(0.5, bad)
+    from sss.phase import _hg_sample  # the compiled function the walk calls
+
+    for xi in (0.0, 0.25, 0.5, 1.0, 1, np.float32(0.75)):
+        for g in (0.0, 0.9, -0.5, np.float32(0.5)):
+            assert hg_sample(xi, g) == _hg_sample(float(xi), float(g))
+    assert hg_sample(0, 0) == -1.0 and hg_sample(1, 0) == 1.0
+    assert hg_sample_array(0.25, 0.0).shape == ()  # the shape of xi (it was (1,))
