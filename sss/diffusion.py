@@ -272,6 +272,21 @@ def _shaped(x: NDArray[np.float64]) -> NDArray[np.float64] | float:
 
 
 @functools.lru_cache(maxsize=256)
+def _fresnel_nodes(
+    n1: float, n2: float, n_nodes: int = _N_FRESNEL_NODES
+) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
+    """The rule of :func:`_hemispherical_reflectance` for integrals over ``mu`` in [0, 1]
+    of functions with the square-root branch point of the crossing ``n1 -> n2`` at the
+    critical cosine ``mu_c`` (0 for ``n1 <= n2``): ``(mu_c, mu, weights)`` on
+    ``[mu_c, 1]`` (``mu = mu_c + s^2``, Gauss-Legendre in ``s``, the ``2 s`` of ``dmu``
+    in the weights)."""
+    mu_c = math.sqrt(1.0 - (n2 / n1) ** 2) if n1 > n2 else 0.0
+    x, w = leggauss(n_nodes)
+    s_max = math.sqrt(1.0 - mu_c)
+    s = 0.5 * s_max * (x + 1.0)
+    return mu_c, np.minimum(mu_c + s * s, 1.0), 0.5 * s_max * w * 2.0 * s
+
+
 def _hemispherical_reflectance(n1: float, n2: float, n_nodes: int = _N_FRESNEL_NODES) -> float:
     """``2 int_0^1 F(mu; n1 -> n2) mu dmu`` for light in ``n1`` crossing into ``n2``.
 
@@ -285,14 +300,9 @@ def _hemispherical_reflectance(n1: float, n2: float, n_nodes: int = _N_FRESNEL_N
     """
     if n1 == n2:
         return 0.0
-    mu_c = math.sqrt(1.0 - (n2 / n1) ** 2) if n1 > n2 else 0.0
-    x, w = leggauss(n_nodes)
-    s_max = math.sqrt(1.0 - mu_c)
-    s = 0.5 * s_max * (x + 1.0)
-    ws = 0.5 * s_max * w
-    mu = np.minimum(mu_c + s * s, 1.0)
+    mu_c, mu, w = _fresnel_nodes(n1, n2, n_nodes)
     f = np.asarray(reflectance(mu, n1, n2), dtype=np.float64)
-    return float(mu_c * mu_c + 2.0 * np.sum(ws * 2.0 * s * f * mu))
+    return float(mu_c * mu_c + 2.0 * np.sum(w * f * mu))
 
 
 def _fdr_fit(eta: float) -> float:
@@ -851,16 +861,35 @@ def _lobe_angles(
     return ti, to
 
 
-def _exit_lobe(theta_o: NDArray[np.float64], n_out: float, n: float) -> NDArray[np.float64]:
-    """``(1 - F(theta_o)) / (pi C)`` in 1/sr: the diffusion exit lobe into ``n_out``.
+def _exit_lobe(
+    theta_o: NDArray[np.float64], n_out: float, n: float, flux: float = 0.0
+) -> NDArray[np.float64]:
+    """``(1 - F(theta_o)) (1 + flux mu_in) / (pi C)`` in 1/sr: the diffusion exit lobe
+    into ``n_out``.
 
     ``F`` is the Fresnel reflectance between the outside medium ``n_out`` and the layer
-    ``n``, ``C = 1 - 2 int_0^1 F mu dmu``, so that the lobe's integral of ``cos dw`` over
-    the hemisphere is 1 (see :func:`dipole_brdf`).
+    ``n``, ``mu_in`` the cosine inside the layer of the direction that leaves at
+    ``theta_o`` (Snell), and ``C = 2 int_0^1 (1 - F) (1 + flux mu_in) mu dmu`` (over the
+    outside cosine ``mu``), so that the lobe's integral of ``cos dw`` over the hemisphere
+    is 1. ``flux = 0`` is the isotropic radiance inside (:func:`dipole_brdf`);
+    :func:`dipole_btdf` adds the flux term of the diffusion radiance.
     """
     cos_o = np.clip(np.cos(np.radians(theta_o)), 0.0, 1.0)
     t_out = 1.0 - np.asarray(reflectance(cos_o, n_out, n), dtype=np.float64)
-    return t_out / (np.pi * (1.0 - _hemispherical_reflectance(n_out, n)))
+    c = 1.0 - _hemispherical_reflectance(n_out, n)
+    if flux == 0.0:
+        return t_out / (np.pi * c)
+    _, mu, w = _fresnel_nodes(n_out, n)  # (1 - F) vanishes below the critical cosine
+    t_nodes = 1.0 - np.asarray(reflectance(mu, n_out, n), dtype=np.float64)
+    c += flux * 2.0 * float(np.sum(w * t_nodes * _inside_cos(mu, n_out, n) * mu))
+    return t_out * (1.0 + flux * _inside_cos(cos_o, n_out, n)) / (np.pi * c)
+
+
+def _inside_cos(cos_o: NDArray[np.float64], n_out: float, n: float) -> NDArray[np.float64]:
+    """Cosine inside the layer ``n`` of the direction at cosine ``cos_o`` in ``n_out``
+    (Snell; 0 past the critical angle, where nothing crosses)."""
+    sin2 = (n_out / n) ** 2 * (1.0 - cos_o * cos_o)
+    return np.sqrt(np.maximum(1.0 - sin2, 0.0))
 
 
 def dipole_btdf(
@@ -877,17 +906,31 @@ def dipole_btdf(
     .. math::
 
         f_t(\\theta_i, \\theta_o) = T_{diffuse}(\\theta_i) \\,
-        \\frac{1 - F_b(\\theta_o)}{\\pi C_b}, \\qquad
-        C_b = 2 \\int_0^1 \\big(1 - F_b(\\mu)\\big) \\mu \\, d\\mu,
+        \\frac{\\big(1 - F_b(\\theta_o)\\big)\\big(1 + \\tfrac{3}{2 A_b}\\mu_{in}\\big)}
+             {\\pi C_b}, \\qquad
+        C_b = 2 \\int_0^1 \\big(1 - F_b(\\mu)\\big)
+              \\big(1 + \\tfrac{3}{2 A_b}\\mu_{in}(\\mu)\\big) \\mu \\, d\\mu,
 
-    the counterpart of :func:`dipole_brdf` at the *bottom* interface: ``F_b`` is the
-    Fresnel reflectance between ``n_below`` and the layer ``n`` (``theta_o`` is the polar
-    angle in the medium below, from the downward normal), ``T_diffuse`` the slab's diffuse
-    transmittance (:func:`dipole_slab`). The radiance just inside the bottom is isotropic
-    to leading order, so the transmitted radiance has the shape ``1 - F_b(theta_o)``; the
-    ``1/(pi C_b)`` makes ``int f_t cos(theta_o) dw_o = T_diffuse(theta_i)``. An
-    index-matched bottom (``n_below = n``) gives the Lambertian ``T_diffuse / pi``. A
+    at the *bottom* interface: ``F_b`` is the Fresnel reflectance between ``n_below`` and
+    the layer ``n`` (``theta_o`` is the polar angle in the medium below, from the downward
+    normal), ``mu_in`` the cosine inside the layer of the direction that leaves at
+    ``theta_o``, ``A_b = (1 + F_dr)/(1 - F_dr)`` the boundary coefficient of the bottom
+    (:func:`dipole_slab`) and ``T_diffuse`` the slab's diffuse transmittance. The
+    ``1/(pi C_b)`` makes ``int f_t cos(theta_o) dw_o = T_diffuse(theta_i)``. A
     semi-infinite stack transmits nothing (0).
+
+    Derivation. Below the slab the light has crossed many mean free paths: it is the
+    diffusion regime, whose radiance is ``L = (phi + 3 F_z mu) / (4 pi)`` with the net flux
+    ``F_z`` toward the boundary, and the boundary condition ``phi = 2 A_b F_z`` makes the
+    radiance arriving at the bottom ``phi (1 + 3 mu / (2 A_b)) / (4 pi)``; crossing out
+    multiplies it by ``1 - F_b``. At an index-matched bottom (``A_b = 1``) this is the
+    Eddington law ``1 + 1.5 mu``. Against Monte Carlo (one layer in air, ``g = 0``,
+    ``a = 0.999``, ``tau = 10``, 9 x 6 bins) the RMS relative error of the BTDF table is
+    3.0 % with this term and 17.8 % without it (the isotropic lobe, which makes the matched
+    bottom Lambertian); at ``n = 1.4``, 3.1 % against 4.0 %. :func:`dipole_brdf` keeps the
+    isotropic lobe: the light reflected at the top is mostly of low orders, not
+    diffuse, and the same term makes its table worse (semi-infinite, ``a = 0.999``, ``n =
+    1``: 14 % against 4 %).
 
     Parameters
     ----------
@@ -918,6 +961,7 @@ def dipole_btdf(
         t_d = np.asarray(
             dipole_slab(stack, ti, source_depth=source_depth, fdr_method=fdr_method).T_diffuse
         )
-        out = t_d * _exit_lobe(to, med.n_below, med.n)
+        flux = 1.5 / _boundary_a(med.n / med.n_below, fdr_method)  # 3 / (2 A_b)
+        out = t_d * _exit_lobe(to, med.n_below, med.n, flux)
     _finite("dipole_btdf", out)
     return _shaped(np.asarray(out, dtype=np.float64))

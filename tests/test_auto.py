@@ -77,16 +77,20 @@ def test_auto_never_picks_outside_the_valid_range(stack, theta_i):
 
 def test_forced_diffusion_btdf_leaves_through_the_bottom_interface():
     """A slab with a refractive top (air -> 1.4) and an index-matched bottom (n_below =
-    1.4): the diffusion BTDF is Lambertian, T_diffuse / pi in every bin (the isotropic
-    radiance inside crosses the matched bottom without Fresnel loss), and integrates to the
-    slab's T_diffuse; the top's lobe 1 - F(theta_o) belongs to the BRDF only."""
+    1.4): the diffusion BTDF is the Eddington law ``T_diffuse (1 + 1.5 mu) / (2 pi)``
+    averaged over each bin (the diffusion radiance crosses the matched bottom without
+    Fresnel loss), independent of azimuth, and integrates to the slab's T_diffuse; the
+    top's lobe 1 - F(theta_o) belongs to the BRDF only."""
     from sss import diffusion
 
     stack = Stack([Layer(optical_depth=8.0, albedo=0.995, g=0.0, n=1.4)], n_below=1.4)
     res = solve(stack, [0.0, 30.0], 0.01, method="diffusion", **BINS)
     t_d = np.atleast_1d(diffusion.dipole_slab(stack, [0.0, 30.0]).T_diffuse)
-    np.testing.assert_allclose(res.btdf, np.broadcast_to(t_d[:, None, None] / math.pi,
-                                                         res.btdf.shape), rtol=1e-12)  # fmt: skip
+    # bin average of (1 + 1.5 mu) with weight mu dmu: int (mu + 1.5 mu^2) / int mu
+    m0, m1 = np.cos(np.radians(res.theta_o_edges[1:])), np.cos(np.radians(res.theta_o_edges[:-1]))
+    shape = ((m1**2 - m0**2) / 2 + 0.5 * (m1**3 - m0**3)) / ((m1**2 - m0**2) / 2)
+    want = t_d[:, None, None] * shape[None, :, None] / (2.0 * math.pi)
+    np.testing.assert_allclose(res.btdf, np.broadcast_to(want, res.btdf.shape), rtol=1e-12)
     np.testing.assert_allclose(res.T_diffuse, t_d, rtol=1e-12)
 
 

@@ -438,20 +438,58 @@ def test_btdf_hemispherical_integral_is_slab_transmittance(n, n_below):
 
 
 def test_btdf_uses_the_bottom_interface():
-    """The transmitted lobe is 1 - F(theta_o) of the interface n -> n_below, not the top's:
-    an index-matched bottom under a refractive top is Lambertian, T_diffuse / pi."""
+    """The transmitted lobe is ``(1 - F_b)(1 + 3 mu_in / (2 A_b))`` of the interface
+    n -> n_below, not the top's: under an index-matched bottom (``A_b = 1``, no Fresnel
+    loss, ``mu_in = cos theta_o``) it is the Eddington law ``T_d (1 + 1.5 mu) / (2 pi)``
+    (``2 int (1 + 1.5 mu) mu dmu = 2``) whatever the top's index."""
     st = slab(6.0, 0.97, n=1.4, n_above=1.0, n_below=1.4)
     to = np.array([0.0, 45.0, 80.0, 89.0])
+    mu = np.cos(np.radians(to))
     t_d = df.dipole_slab(st, 30.0).T_diffuse
-    np.testing.assert_allclose(df.dipole_btdf(st, 30.0, to), t_d / math.pi, rtol=1e-13)
-    # a refractive bottom: (1 - F_b) / (pi C_b), C_b = eta^2 (1 - F_dr(eta)), eta = n / n_below
+    np.testing.assert_allclose(
+        df.dipole_btdf(st, 30.0, to), t_d * (1.0 + 1.5 * mu) / (2.0 * math.pi), rtol=1e-13
+    )
+    # a refractive bottom, 1.4 -> 1: the normalization written over the inside cosine
+    # (n_out^2 mu_o dmu_o = n^2 mu_in dmu_in), where the light crosses for mu_in > mu_c
     st2 = slab(6.0, 0.97, n=1.4, n_above=1.4, n_below=1.0)
-    c_b = 1.4**2 * (1.0 - df.diffuse_fresnel_reflectance(1.4))
-    t_b = 1.0 - np.asarray(reflectance(np.cos(np.radians(to)), 1.0, 1.4))
-    expected = df.dipole_slab(st2, 30.0).T_diffuse * t_b / (math.pi * c_b)
-    np.testing.assert_allclose(df.dipole_btdf(st2, 30.0, to), expected, rtol=1e-13)
+    f_dr = df.diffuse_fresnel_reflectance(1.4)
+    k = 3.0 / (2.0 * (1.0 + f_dr) / (1.0 - f_dr))
+    mu_c = math.sqrt(1.0 - 1.0 / 1.4**2)
+    inner = quad(lambda m: (1.0 - reflectance(m, 1.4, 1.0)) * (1.0 + k * m) * m, mu_c, 1.0,
+                 epsabs=0.0, epsrel=1e-13, limit=200)[0]  # fmt: skip
+    c_b = 1.4**2 * 2.0 * inner
+    mu_in = np.sqrt(1.0 - (np.sin(np.radians(to)) / 1.4) ** 2)
+    t_b = 1.0 - np.asarray(reflectance(mu, 1.0, 1.4))
+    expected = df.dipole_slab(st2, 30.0).T_diffuse * t_b * (1.0 + k * mu_in) / (math.pi * c_b)
+    np.testing.assert_allclose(df.dipole_btdf(st2, 30.0, to), expected, rtol=1e-12)
     # a semi-infinite medium transmits nothing
     assert df.dipole_btdf(slab(INF, 0.97, n=1.4), 0.0, 30.0) == 0.0
+
+
+@pytest.mark.parametrize("n", [1.0, 1.4])
+def test_btdf_table_of_a_thick_slab_against_monte_carlo(n):
+    """Below a thick bright slab the light is diffuse: the BTDF's lobe with the flux term
+    of the diffusion radiance matches Monte Carlo to a few percent RMS over the table
+    (noise subtracted, :func:`sss.stability._table_error`), where the isotropic lobe
+    (``1 - F_b`` alone, Lambertian at n = 1) is 18 % off at n = 1."""
+    from sss import simulate
+    from sss.analytic import bin_average, omega_perp
+    from sss.stability import _table_error
+
+    st = slab(10.0, 0.999, n=n)
+    # one azimuth bin: at normal incidence the BTDF does not depend on it
+    res = simulate(st, [0.0], 400_000, 11, theta_o_bins=9, phi_bins=1)
+    omega = omega_perp(res.theta_o_edges, res.phi_edges)
+    model = bin_average(
+        lambda ti, to, ph: df.dipole_btdf(st, ti, to, ph), [0.0], res.theta_o_edges,
+        res.phi_edges,
+    )[0]  # fmt: skip
+    err, sigma, noise = _table_error(model, res.btdf[0], res.btdf_stderr[0], omega)
+    assert noise < 0.015
+    assert err + 3.0 * sigma < 0.05, (err, sigma, noise)
+    if n == 1.0:  # the isotropic lobe, scaled to the same T_diffuse: far outside that
+        lambert = np.full_like(model, np.sum(model * omega) / math.pi)
+        assert _table_error(lambert, res.btdf[0], res.btdf_stderr[0], omega)[0] > 0.15
 
 
 # ---------------------------------------------------------------------------------------
