@@ -32,6 +32,22 @@ where :math:`R = 2 (N \cdot L) N - L = (-\sin\theta_i, 0, \cos\theta_i)` is the 
 direction of the light and :math:`H = (L + V) / |L + V|` the half vector. Every model
 depends on :math:`\phi` only through :math:`\cos\phi` (isotropic surfaces).
 
+The code does not form these dot products directly: near the mirror direction
+:math:`R \cdot V` and :math:`N \cdot H` round to 1 for offsets below about 1e-8 rad, wider
+than a sharp lobe. It computes :math:`1 - R \cdot V = |R - V|^2/2`,
+:math:`\tan^2\alpha_h = |(L + V)_{xy}|^2 / (\cos\theta_i + \cos\theta_o)^2`
+(:math:`\alpha_h` the angle between :math:`N` and :math:`H`) and :math:`|L + V|^2` as sums
+of non-negative terms in the sines and cosines of the polar angles, the tangent of half
+their difference and :math:`1 + \cos\phi` (:class:`_Geometry`), each of these from
+tangents of half angles in degrees (exactly 0 at 0 and 90 deg), all to full relative
+precision (and :math:`R \cdot V` itself from them where it is below 1/2), and evaluates
+the lobes (:math:`(R \cdot V)^n`, :math:`(N \cdot H)^n`, Beckmann's exponential) in log
+space. So the models stay exact to rounding for any exponent ``n`` and roughness ``m`` in
+their ranges, at and next to the mirror direction and at grazing angles. Quantities that
+depend on fewer angles than the result are computed at their own shape: on a grid of
+angles (as in :mod:`sss.fit`) the trigonometric functions run on the axes and the
+:math:`(\theta_i, \theta_o)` plane only.
+
 Units and normalization
 -----------------------
 The BRDF is :math:`f_r = dL_o / (L_i \cos\theta_i\, d\omega_i)` in 1/sr; a white
@@ -56,6 +72,9 @@ Contents
 from __future__ import annotations
 
 import functools
+import math
+import numbers
+import reprlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -64,6 +83,7 @@ from numpy.polynomial.legendre import leggauss
 from numpy.typing import ArrayLike, NDArray
 
 from .fresnel import conductor_reflectance, reflectance
+from .stack import _real
 
 __all__ = [
     "lambert",
@@ -93,10 +113,45 @@ _INV_PI = 1.0 / np.pi
 # Argument checks
 # --------------------------------------------------------------------------------------
 
+#: Allowed roughness range, round bounds with a margin: the peak of D, ``1/(pi m^2)`` for
+#: small m (a delta as m -> 0, no finite limit), times the ``1/cos`` factors of
+#: Cook-Torrance near grazing incidence (up to about 1e32) leaves the float range below
+#: m of about 1e-139 (D alone below 4e-155); the Beckmann peak ``4 m^2 / (pi e^2)`` (near
+#: grazing facets) does so above about 1e139. The Gaussian D tends to ``1/pi`` for large
+#: m: no upper bound.
+_M_MIN = 1e-100
+_M_MAX_BECKMANN = 1e100
+
+#: Bound of the indices of :func:`cook_torrance`: ``n_ior`` in [1/_INDEX_MAX, _INDEX_MAX],
+#: ``k_complex`` in [0, _INDEX_MAX]. Beyond, the squared index ratio (``1/n_ior^2`` below
+#: about 1e-154) or ``|n + i k|^2`` of the Fresnel factor overflows: NaN.
+_INDEX_MAX = 1e100
+
+#: Largest classic (per-cos(theta_i)) ``k_s``: ``k_s / cos(theta_i)`` stays finite for every
+#: float ``theta_i < 90`` degrees (``cos(theta_i) >= 2.5e-16``, the sine of one float step
+#: below 90 degrees, in radians).
+_KS_MAX = 1e290
+
+#: Largest Gauss-Legendre rule of :func:`directional_albedo` (its nodes cost O(n^3); a
+#: sharper integrand takes ``levels``), and the most graded levels: beyond about 26 the
+#: panels near the mirror azimuth (180 degrees) are narrower than the float spacing there.
+_N_QUAD_MAX = 1000
+_LEVELS_MAX = 30
+
+
+def _float_array(name: str, value: ArrayLike, allowed: str) -> NDArray[np.float64]:
+    """``value`` as a float array; ValueError naming ``name`` if it is not real numbers."""
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):  # strings, complex, ragged, 10**400
+        raise ValueError(
+            f"{name} must be real numbers in the allowed range {allowed}, got {reprlib.repr(value)}"
+        ) from None
+
 
 def _check_theta(name: str, value: ArrayLike) -> NDArray[np.float64]:
     """Polar angles in degrees as a float array; ValueError outside [0, 90] (and NaN)."""
-    x = np.asarray(value, dtype=np.float64)
+    x = _float_array(name, value, "[0, 90] degrees")
     bad = ~((x >= 0.0) & (x <= 90.0))
     if np.any(bad):
         raise ValueError(
@@ -107,7 +162,7 @@ def _check_theta(name: str, value: ArrayLike) -> NDArray[np.float64]:
 
 def _check_phi(value: ArrayLike) -> NDArray[np.float64]:
     """Relative azimuths in degrees as a float array; ValueError if not finite."""
-    x = np.asarray(value, dtype=np.float64)
+    x = _float_array("phi", value, "(-inf, inf) degrees")
     if not np.all(np.isfinite(x)):
         raise ValueError("phi must be finite: allowed range (-inf, inf) degrees")
     return x
@@ -120,19 +175,48 @@ def _check_range(
     hi: float,
     lo_open: bool = False,
     hi_open: bool = False,
+    why: str = "",
 ) -> float:
-    """A scalar parameter as a float; ValueError naming it and its range when outside."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    """A scalar parameter as a float; ValueError naming it and its range when outside.
+
+    The number check is :func:`sss.stack._real` (the one of the layer parameters): a
+    real number, not a bool, a string or NaN; an int beyond the float range is named by
+    its size. ``why`` is appended to the message (for example the option the range
+    depends on).
+    """
+    left = "(" if lo_open else "["
+    right = ")" if hi_open else "]"
+    allowed = f"{left}{lo:g}, {hi:g}{right}{why}"
+    x = _real("", name, value, allowed)
     above = x > lo if lo_open else x >= lo
     below = x < hi if hi_open else x <= hi
-    if not (above and below):  # also rejects NaN
-        left = "(" if lo_open else "["
-        right = ")" if hi_open else "]"
-        raise ValueError(f"{name} = {x!r} outside allowed range {left}{lo:g}, {hi:g}{right}")
+    if not (above and below):
+        raise ValueError(f"{name} = {x!r} outside allowed range {allowed}")
     return x
+
+
+def _check_count(name: str, value: object, lo: int, hi: int) -> int:
+    """An integer option in [lo, hi]; ValueError naming it otherwise (also inf, NaN)."""
+    ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+    if ok and isinstance(value, numbers.Integral):
+        ok = lo <= value <= hi
+    elif ok:
+        x = float(value)
+        ok = math.isfinite(x) and x.is_integer() and lo <= x <= hi
+    if not ok:
+        raise ValueError(
+            f"{name} = {reprlib.repr(value)} outside allowed range: integer in [{lo}, {hi}]"
+        )
+    return int(value)
+
+
+def _check_roughness(m: float, distribution: str) -> float:
+    """The distribution name and the roughness ``m`` in its range for that distribution."""
+    if distribution not in DISTRIBUTIONS:
+        raise ValueError(f"distribution = {distribution!r} not one of {DISTRIBUTIONS}")
+    if distribution == "beckmann":
+        return _check_range("m", m, _M_MIN, _M_MAX_BECKMANN, why=" for distribution='beckmann'")
+    return _check_range("m", m, _M_MIN, np.inf, hi_open=True, why=" for distribution='gaussian'")
 
 
 def _shaped(x: NDArray[np.float64]) -> float | NDArray[np.float64]:
@@ -145,51 +229,134 @@ def _shaped(x: NDArray[np.float64]) -> float | NDArray[np.float64]:
 # --------------------------------------------------------------------------------------
 
 
+_RAD = np.pi / 180.0
+
+
+def _sin_cos_deg(theta: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """sin and cos of angles in [0, 90] degrees, each to full relative precision.
+
+    From the tangents of half the angle and of half its complement, ``t = tan(theta/2)``
+    and ``u = tan((90 - theta)/2)``, both in [0, 1]: ``sin = 2t/(1 + t^2)`` and
+    ``cos = 2u/(1 + u^2)``, exactly 0 at 0 and at 90 degrees (about 2 ulp; ``90 - theta``
+    is exact above 45 degrees, where the cosine is small). ``np.cos(np.radians(theta))``
+    loses the relative precision near 90 (``np.cos(pi/2)`` is 6e-17). Tangents, not sines:
+    numpy's vectorized tan is several times faster than its sin (6x measured with AVX-512).
+    """
+    t = np.tan(theta * (0.5 * _RAD))
+    u = np.tan((90.0 - theta) * (0.5 * _RAD))
+    return 2.0 * t / (1.0 + t * t), 2.0 * u / (1.0 + u * u)
+
+
+def _one_plus_cos_deg(phi: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``1 + cos(phi)`` of any finite ``phi`` in degrees, to full relative precision.
+
+    With ``q`` in [0, 180] the distance of ``phi`` from 180 degrees (modulo 360; ``fmod``
+    is exact, and so is the difference with 180 where it is below 90),
+    ``1 + cos(phi) = 2 sin^2(q/2)`` and ``sin(q/2) = 2w/(1 + w^2)``, ``w = tan(q/4)``. So no
+    digit is lost next to the mirror azimuth, where ``1 + np.cos(phi)`` keeps none.
+    """
+    q = np.abs(180.0 - np.abs(np.fmod(phi, 360.0)))
+    w = np.tan(q * (0.25 * _RAD))
+    sin_half = 2.0 * w / (1.0 + w * w)
+    return 2.0 * sin_half * sin_half
+
+
 @dataclass(frozen=True)
-class _Cosines:
-    """The cosines of one broadcast set of (theta_i, theta_o, phi)."""
+class _Geometry:
+    r"""The angles of one call as the pieces of :math:`L + V` and :math:`R - V`.
+
+    The quantities the models need are sums of non-negative terms in them (so none loses
+    digits to cancellation), with :math:`B = (\theta_i - \theta_o)/2`:
+
+    .. math::
+
+        1 - R \cdot V &= 2 \sin^2 B + \sin\theta_i \sin\theta_o (1 + \cos\phi), \\
+        \tan^2\alpha_h &= \tan^2 B + \frac{2 \sin\theta_i \sin\theta_o}
+                          {(\cos\theta_i + \cos\theta_o)^2} (1 + \cos\phi), \\
+        |L + V|^2 &= (\cos\theta_i + \cos\theta_o)^2 (1 + \tan^2 B)
+                     + 2 \sin\theta_i \sin\theta_o (1 + \cos\phi),
+
+    from :math:`\sin\theta_i - \sin\theta_o = (\cos\theta_i + \cos\theta_o) \tan B` and
+    :math:`|(L + V)_{xy}|^2 = (\sin\theta_i - \sin\theta_o)^2
+    + 2 \sin\theta_i \sin\theta_o (1 + \cos\phi)`. The fields keep the shapes of the angles
+    they depend on (``phi`` enters only through ``one_plus_cos_phi``), so for a grid of
+    angles only the final sums above have its full size.
+    """
 
     n_l: NDArray[np.float64]  # N.L = cos(theta_i)
     n_v: NDArray[np.float64]  # N.V = cos(theta_o)
-    r_v: NDArray[np.float64]  # R.V, R the mirror direction of L
-    n_h: NDArray[np.float64]  # N.H, H the half vector (0 where L = -V)
-    v_h: NDArray[np.float64]  # V.H = L.H
+    z_sum: NDArray[np.float64]  # N.L + N.V = (L + V)_z, 0 only where both are grazing
+    sin_sin: NDArray[np.float64]  # sin(theta_i) sin(theta_o)
+    tan2_b: NDArray[np.float64]  # tan^2 B, B = (theta_i - theta_o)/2, in [0, 1]
+    one_plus_cos_phi: NDArray[np.float64]  # 1 + cos(phi), in [0, 2]
+
+    def log_r_v(self) -> NDArray[np.float64]:
+        """``log(R.V)``: -inf (or NaN) where ``R.V <= 0``, outside the Phong lobe.
+
+        Where ``R.V > 1/2`` as ``log1p(-(1 - R.V))`` with ``1 - R.V`` of the class docstring
+        (``R.V`` itself rounds to 1 next to the mirror direction); elsewhere from
+        ``R.V = cos(theta_i - theta_o) - sin(theta_i) sin(theta_o) (1 + cos(phi))``,
+        ``cos(theta_i - theta_o) = cos(theta_i) cos(theta_o) + sin(theta_i) sin(theta_o)``,
+        which keeps the digits of a small ``R.V`` that ``1 - (1 - R.V)`` loses: where
+        ``theta_i`` or ``theta_o`` is 0 it is ``cos(theta_i) cos(theta_o)``, exact, and
+        exactly 0 at the lobe's edge.
+        """
+        s_a = self.sin_sin * self.one_plus_cos_phi
+        one_minus = 2.0 * self.tan2_b / (1.0 + self.tan2_b) + s_a
+        r_v = (self.n_l * self.n_v + self.sin_sin) - s_a
+        with np.errstate(divide="ignore", invalid="ignore"):  # log of R.V <= 0
+            return np.where(one_minus < 0.5, np.log1p(-one_minus), np.log(r_v))
+
+    def tan2_h(self) -> NDArray[np.float64]:
+        """tan^2 of the angle between N and H: inf where N.H = 0, NaN where L = -V."""
+        with np.errstate(divide="ignore", invalid="ignore"):  # z_sum = 0: both grazing
+            coefficient = 2.0 * self.sin_sin / (self.z_sum * self.z_sum)
+            return self.tan2_b + coefficient * self.one_plus_cos_phi
+
+    def norm2(self) -> NDArray[np.float64]:
+        """``|L + V|^2 = 4 (V.H)^2``, in [0, 4]; 0 only where L = -V."""
+        z2 = self.z_sum * self.z_sum * (1.0 + self.tan2_b)
+        return z2 + 2.0 * self.sin_sin * self.one_plus_cos_phi
 
 
-def _cos_deg(theta: NDArray[np.float64]) -> NDArray[np.float64]:
-    """cos of an angle in degrees, exactly 0 at 90 (np.cos(pi/2) is 6e-17)."""
-    return np.where(theta == 90.0, 0.0, np.cos(np.radians(theta)))
-
-
-def _cosines(theta_i: ArrayLike, theta_o: ArrayLike, phi: ArrayLike) -> _Cosines:
-    """Validate the angles (degrees) and return the cosines of the module docstring."""
+def _check_angles(
+    theta_i: ArrayLike, theta_o: ArrayLike, phi: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], tuple[int, ...]]:
+    """The checked angles (degrees) as float arrays, and their broadcast shape."""
     ti = _check_theta("theta_i", theta_i)
     to = _check_theta("theta_o", theta_o)
-    cp = np.cos(np.radians(_check_phi(phi)))
-    ti, to, cp = np.broadcast_arrays(ti, to, cp)
-    n_l = _cos_deg(ti)
-    n_v = _cos_deg(to)
-    sin_sin = np.sin(np.radians(ti)) * np.sin(np.radians(to)) * cp
-    l_v = np.clip(sin_sin + n_l * n_v, -1.0, 1.0)
-    r_v = np.clip(n_l * n_v - sin_sin, -1.0, 1.0)
-    norm = np.sqrt(2.0 * (1.0 + l_v))  # |L + V|, 0 only for L = -V (both grazing)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        n_h = np.where(norm > 0.0, (n_l + n_v) / norm, 0.0)
-    n_h = np.clip(n_h, 0.0, 1.0)
-    v_h = np.sqrt(0.5 * (1.0 + l_v))
-    return _Cosines(n_l, n_v, r_v, n_h, v_h)
+    ph = _check_phi(phi)
+    return ti, to, ph, np.broadcast_shapes(ti.shape, to.shape, ph.shape)
 
 
-def _lobe(cos_x: NDArray[np.float64], n: float) -> NDArray[np.float64]:
-    """``max(cos_x, 0)^n``, 0 where ``cos_x <= 0`` also for ``n = 0``."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(cos_x > 0.0, np.abs(cos_x) ** n, 0.0)
+def _geometry(theta_i: ArrayLike, theta_o: ArrayLike, phi: ArrayLike) -> _Geometry:
+    """Validate the angles (degrees) and return their :class:`_Geometry`."""
+    ti, to, ph, _ = _check_angles(theta_i, theta_o, phi)
+    s_i, n_l = _sin_cos_deg(ti)
+    s_o, n_v = _sin_cos_deg(to)
+    tan_b = np.tan((ti - to) * (0.5 * _RAD))  # ti - to is exact where it is small
+    return _Geometry(n_l, n_v, n_l + n_v, s_i * s_o, tan_b * tan_b, _one_plus_cos_deg(ph))
+
+
+def _lobe(log_cos: NDArray[np.float64], n: float, log_scale: float) -> NDArray[np.float64]:
+    """``exp(log_scale) cos^n`` from ``log(cos)``, 0 outside the lobe (also for ``n = 0``).
+
+    Evaluated as ``exp(log_scale + n log cos)``: no overflow of the scale, no precision
+    lost to a subnormal ``cos^n``, and ``cos^n`` for ``n`` up to the float maximum.
+    ``log_cos`` is -inf (or NaN) outside the lobe: ``n log cos`` is then -inf, or NaN
+    for ``n = 0``, and ``fmax`` maps NaN to the 0 there.
+    """
+    with np.errstate(invalid="ignore", over="ignore"):
+        y = n * log_cos
+    y += log_scale
+    return np.fmax(np.exp(y), 0.0)
 
 
 def _per_cos_i(value: NDArray[np.float64], n_l: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``value / cos(theta_i)``: +inf at grazing incidence where value > 0, else 0 there."""
+    """``value / cos(theta_i)`` of ``value >= 0``: +inf at grazing incidence where value > 0,
+    else 0 there (``fmax`` maps the NaN of 0/0 to 0)."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(value > 0.0, value / n_l, 0.0)
+        return np.fmax(value / n_l, 0.0)
 
 
 # --------------------------------------------------------------------------------------
@@ -220,20 +387,25 @@ def lambert(
     float or numpy.ndarray
         BRDF in 1/sr, of the broadcast shape of the angles.
 
+    Raises
+    ------
+    ValueError
+        When an angle or parameter is outside its allowed range.
+
     Examples
     --------
     >>> round(lambert(30.0, 60.0, 90.0, albedo=1.0) * 3.141592653589793, 12)
     1.0
     """
     a = _check_range("albedo", albedo, 0.0, 1.0)
-    c = _cosines(theta_i, theta_o, phi)
-    return _shaped(np.full(c.n_l.shape, a * _INV_PI))
+    shape = _check_angles(theta_i, theta_o, phi)[3]
+    return _shaped(np.full(shape, a * _INV_PI))
 
 
 def _check_lobe_params(k_d: float, k_s: float, n: float, normalized: bool) -> tuple[float, ...]:
     """Validate the (k_d, k_s, n) of the Phong-type models."""
     kd = _check_range("k_d", k_d, 0.0, 1.0)
-    ks = _check_range("k_s", k_s, 0.0, np.inf, hi_open=True)
+    ks = _check_range("k_s", k_s, 0.0, _KS_MAX)
     n_ = _check_range("n", n, 0.0, np.inf, hi_open=True)
     if normalized and kd + ks > 1.0 + 1e-12:
         raise ValueError(
@@ -299,10 +471,16 @@ def phong(
     k_d : float
         Diffuse albedo in [0, 1].
     k_s : float
-        Specular coefficient, >= 0 (with ``normalized=True``: specular albedo at normal
-        incidence, and ``k_d + k_s`` must lie in [0, 1]).
+        Specular coefficient in [0, 1e290], in 1/sr for the classic form (the bound keeps
+        ``k_s / cos(theta_i)`` finite for every ``theta_i`` below 90 deg, where
+        ``cos(theta_i) >= 2.5e-16``). With ``normalized=True``: specular albedo at normal
+        incidence (dimensionless), and ``k_d + k_s`` must lie in [0, 1].
     n : float
-        Phong exponent (shininess), >= 0.
+        Phong exponent (shininess, dimensionless), in [0, inf): any finite value. For large
+        ``n`` the normalized lobe tends to the mirror above (a delta about :math:`R`); at a
+        finite ``n`` its value is exact to rounding: :math:`(n + 2) k_s / (2\pi)` at the
+        exact mirror direction (finite for every finite ``n``), and 0 (below the float
+        range) from a few tens of :math:`1/\sqrt{n}` rad away from it.
     normalized : bool
         False: the classic form above (the notes'); True: the Lafortune-Willems form.
 
@@ -311,6 +489,11 @@ def phong(
     float or numpy.ndarray
         BRDF in 1/sr, of the broadcast shape of the angles.
 
+    Raises
+    ------
+    ValueError
+        When an angle or parameter is outside its allowed range.
+
     Examples
     --------
     >>> f = phong(0.0, 0.0, 0.0, k_d=0.0, k_s=0.5, n=10.0, normalized=True)
@@ -318,12 +501,12 @@ def phong(
     0.5
     """
     kd, ks, n_ = _check_lobe_params(k_d, k_s, n, normalized)
-    c = _cosines(theta_i, theta_o, phi)
-    lobe = _lobe(c.r_v, n_)
+    g = _geometry(theta_i, theta_o, phi)
+    log_rv = g.log_r_v()
     if normalized:
-        specular = ks * (n_ + 2.0) / (2.0 * np.pi) * lobe
+        specular = ks * _lobe(log_rv, n_, math.log((n_ + 2.0) / (2.0 * math.pi)))
     else:
-        specular = _per_cos_i(ks * lobe, c.n_l)
+        specular = _per_cos_i(ks * _lobe(log_rv, n_, 0.0), g.n_l)
     return _shaped(kd * _INV_PI + specular)
 
 
@@ -376,9 +559,12 @@ def blinn_phong(
     k_d : float
         Diffuse albedo in [0, 1].
     k_s : float
-        Specular coefficient, >= 0 (``k_d + k_s`` in [0, 1] with ``normalized=True``).
+        Specular coefficient in [0, 1e290] (1/sr in the classic form, as for
+        :func:`phong`; dimensionless, with ``k_d + k_s`` in [0, 1], for
+        ``normalized=True``).
     n : float
-        Exponent of :math:`N \cdot H`, >= 0.
+        Exponent of :math:`N \cdot H` (dimensionless), in [0, inf): any finite value, exact
+        to rounding also next to :math:`H = N` for huge ``n`` (as for :func:`phong`).
     normalized : bool
         False: the classic per-:math:`\cos\theta_i` form; True: the normalized form.
 
@@ -386,14 +572,20 @@ def blinn_phong(
     -------
     float or numpy.ndarray
         BRDF in 1/sr, of the broadcast shape of the angles.
+
+    Raises
+    ------
+    ValueError
+        When an angle or parameter is outside its allowed range.
     """
     kd, ks, n_ = _check_lobe_params(k_d, k_s, n, normalized)
-    c = _cosines(theta_i, theta_o, phi)
-    lobe = _lobe(c.n_h, n_)
+    g = _geometry(theta_i, theta_o, phi)
+    # log(N.H) = -log(sqrt(1 + tan^2)): -inf where N.H = 0 (tan^2 = inf), NaN where L = -V
+    log_nh = -0.5 * np.log1p(g.tan2_h())
     if normalized:
-        specular = ks * (n_ + 8.0) / (8.0 * np.pi) * lobe
+        specular = ks * _lobe(log_nh, n_, math.log((n_ + 8.0) / (8.0 * math.pi)))
     else:
-        specular = _per_cos_i(ks * lobe, c.n_l)
+        specular = _per_cos_i(ks * _lobe(log_nh, n_, 0.0), g.n_l)
     return _shaped(kd * _INV_PI + specular)
 
 
@@ -405,6 +597,15 @@ _GAUSS_NODES, _GAUSS_WEIGHTS = leggauss(256)
 
 
 @functools.lru_cache(maxsize=256)
+def _gaussian_norm(m: float) -> float:
+    """:func:`gaussian_norm` of a checked ``m`` (a float in its range), cached."""
+    upper = min(0.5 * np.pi, 12.0 * m)
+    alpha = 0.5 * upper * (_GAUSS_NODES + 1.0)
+    integrand = np.exp(-((alpha / m) ** 2)) * np.cos(alpha) * np.sin(alpha)
+    integral = 0.5 * upper * float(np.dot(_GAUSS_WEIGHTS, integrand))
+    return 1.0 / (2.0 * np.pi * integral)
+
+
 def gaussian_norm(m: float) -> float:
     r"""Constant :math:`k` of the notes' Gaussian facet distribution, per unit area.
 
@@ -419,29 +620,51 @@ def gaussian_norm(m: float) -> float:
 
     computed by a 256-point Gauss-Legendre rule on :math:`[0, \min(\pi/2, 12 m)]` (the
     integrand is below :math:`e^{-144}` beyond) and cached per ``m``. For small ``m``,
-    :math:`k \to 1/(\pi m^2)`, the normalization of the Beckmann distribution.
+    :math:`k \to 1/(\pi m^2)`, the normalization of the Beckmann distribution; for large
+    ``m``, :math:`k \to 1/\pi` (facets uniform over the hemisphere).
 
     Parameters
     ----------
     m : float
-        Roughness (rms facet slope angle scale, radians), > 0.
+        Roughness (rms facet slope angle scale, radians), in [1e-100, inf), the range of
+        :func:`microfacet_distribution` (as ``m`` -> 0, :math:`k \approx 1/(\pi m^2)`
+        grows without bound, and the Cook-Torrance term built on it leaves the float range
+        below about 1e-139).
 
     Returns
     -------
     float
         :math:`k` in 1/sr.
 
+    Raises
+    ------
+    ValueError
+        When ``m`` is not a real number in its allowed range.
+
     Examples
     --------
     >>> round(gaussian_norm(0.001) * 3.141592653589793 * 0.001**2, 5)
     1.0
     """
-    m_ = _check_range("m", m, 0.0, np.inf, lo_open=True, hi_open=True)
-    upper = min(0.5 * np.pi, 12.0 * m_)
-    alpha = 0.5 * upper * (_GAUSS_NODES + 1.0)
-    integrand = np.exp(-((alpha / m_) ** 2)) * np.cos(alpha) * np.sin(alpha)
-    integral = 0.5 * upper * float(np.dot(_GAUSS_WEIGHTS, integrand))
-    return 1.0 / (2.0 * np.pi * integral)
+    return _gaussian_norm(_check_roughness(m, "gaussian"))
+
+
+def _facet_density(tan2: NDArray[np.float64], m: float, distribution: str) -> NDArray[np.float64]:
+    r"""D of :func:`microfacet_distribution` from :math:`\tan^2\alpha`.
+
+    ``tan2`` in [0, inf] (inf: :math:`\alpha = 90` deg; NaN gives NaN), ``m`` already
+    checked. The Beckmann D is evaluated as
+    :math:`\exp[2 \log(1 + \tan^2\alpha) - \tan^2\alpha/m^2 - \log(\pi m^2)]`
+    (:math:`1/\cos^4\alpha = (1 + \tan^2\alpha)^2`): finite and exact to rounding for all
+    ``m`` in its range and all :math:`\alpha`, where the direct form divides an underflowed
+    :math:`\cos^4\alpha` (NaN) or overflows; 0 at :math:`\alpha = 90` deg.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        if distribution == "gaussian":
+            alpha_m = np.arctan(np.sqrt(tan2)) / m
+            return _gaussian_norm(m) * np.exp(-alpha_m * alpha_m)
+        log_d = 2.0 * np.log1p(tan2) - tan2 * (1.0 / (m * m)) - math.log(math.pi * m * m)
+        return np.fmax(np.exp(log_d), 0.0)  # NaN (inf - inf) at alpha = 90 deg: 0
 
 
 def microfacet_distribution(
@@ -455,8 +678,11 @@ def microfacet_distribution(
 
       .. math:: D = \frac{\exp(-\tan^2\alpha / m^2)}{\pi m^2 \cos^4\alpha},
 
-      0 at :math:`\alpha = 90` deg. Cook and Torrance (1982) print it without the
-      :math:`\pi` (that is, normalized to :math:`\pi`; see :func:`cook_torrance`).
+      0 at :math:`\alpha = 90` deg (and its limit, 0, wherever :math:`\cos^4\alpha`
+      underflows). Cook and Torrance (1982) print it without the :math:`\pi` (that is,
+      normalized to :math:`\pi`; see :func:`cook_torrance`). Its peak is
+      :math:`1/(\pi m^2)` at :math:`\alpha = 0` for :math:`m \le 1/\sqrt 2`, and
+      :math:`4 m^2 e^{1/m^2 - 2}/\pi` at :math:`\tan^2\alpha = 2m^2 - 1` above.
     - ``"gaussian"`` (the notes, after Blinn 1977): :math:`D = k \exp[-(\alpha/m)^2]`
       with :math:`k` = :func:`gaussian_norm` (m).
 
@@ -465,7 +691,9 @@ def microfacet_distribution(
     cos_alpha : array_like
         :math:`N \cdot H`, in [0, 1].
     m : float
-        Roughness, > 0 (rms slope for Beckmann, angle scale in radians for Gaussian).
+        Roughness (rms slope for Beckmann, dimensionless; angle scale in radians for
+        Gaussian), in [1e-100, 1e100] for Beckmann and [1e-100, inf) for Gaussian: the
+        bounds keep the peak of D (and of :func:`cook_torrance`) inside the float range.
     distribution : {"beckmann", "gaussian"}
         Which distribution.
 
@@ -473,22 +701,19 @@ def microfacet_distribution(
     -------
     float or numpy.ndarray
         :math:`D` in 1/sr.
+
+    Raises
+    ------
+    ValueError
+        When ``cos_alpha``, ``m`` or ``distribution`` is outside its allowed range.
     """
-    m_ = _check_range("m", m, 0.0, np.inf, lo_open=True, hi_open=True)
-    if distribution not in DISTRIBUTIONS:
-        raise ValueError(f"distribution = {distribution!r} not one of {DISTRIBUTIONS}")
-    c = np.asarray(cos_alpha, dtype=np.float64)
+    m_ = _check_roughness(m, distribution)
+    c = _float_array("cos_alpha", cos_alpha, "[0, 1]")
     if not np.all((c >= 0.0) & (c <= 1.0)):
         raise ValueError("cos_alpha must lie in the allowed range [0, 1]")
-    if distribution == "beckmann":
-        c2 = c * c
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            tan2 = (1.0 - c2) / c2
-            d = np.where(c > 0.0, np.exp(-tan2 / (m_ * m_)) / (np.pi * m_ * m_ * c2 * c2), 0.0)
-    else:
-        alpha = np.arccos(c)
-        d = gaussian_norm(m_) * np.exp(-((alpha / m_) ** 2))
-    return _shaped(np.asarray(d, dtype=np.float64))
+    with np.errstate(divide="ignore"):  # c = 0 (or c^2 below the float range): tan^2 = inf
+        tan2 = (1.0 - c) * (1.0 + c) / (c * c)
+    return _shaped(np.asarray(_facet_density(tan2, m_, distribution)))
 
 
 def shadowing_masking(
@@ -509,15 +734,25 @@ def shadowing_masking(
     ----------
     n_h, n_v, n_l, v_h : array_like
         The cosines :math:`N \cdot H`, :math:`N \cdot V`, :math:`N \cdot L`,
-        :math:`V \cdot H` (broadcast).
+        :math:`V \cdot H` (broadcast), each in [0, 1].
 
     Returns
     -------
     float or numpy.ndarray
         :math:`G` in [0, 1], dimensionless.
+
+    Raises
+    ------
+    ValueError
+        When a cosine is outside [0, 1] (or NaN).
     """
-    nh, nv, nl, vh = (np.asarray(x, dtype=np.float64) for x in (n_h, n_v, n_l, v_h))
-    with np.errstate(divide="ignore", invalid="ignore"):
+    cosines = {"n_h": n_h, "n_v": n_v, "n_l": n_l, "v_h": v_h}
+    for name, value in cosines.items():
+        x = cosines[name] = _float_array(name, value, "[0, 1]")
+        if not np.all((x >= 0.0) & (x <= 1.0)):
+            raise ValueError(f"{name} must lie in the allowed range [0, 1]")
+    nh, nv, nl, vh = cosines.values()
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         g = np.minimum(1.0, 2.0 * nh * np.minimum(nv, nl) / vh)
     return _shaped(np.where(vh > 0.0, g, 0.0))
 
@@ -584,12 +819,16 @@ def cook_torrance(
     phi : array_like
         Relative azimuth in degrees (0: light's side, 180: mirror side).
     m : float
-        Roughness, > 0 (Beckmann rms slope; Gaussian angle scale in radians).
+        Roughness (Beckmann rms slope; Gaussian angle scale in radians), in
+        [1e-100, 1e100] for Beckmann and [1e-100, inf) for Gaussian (the ranges of
+        :func:`microfacet_distribution`, which keep this BRDF inside the float range).
     n_ior : float
-        Refractive index of the surface (real part for a conductor), > 0.
+        Refractive index of the surface (real part for a conductor), dimensionless, in
+        [1e-100, 1e100].
     k_complex : float or None
-        Extinction coefficient ``k >= 0`` of a conductor (``n_ior + i k``); None for a
-        dielectric.
+        Extinction coefficient ``k`` of a conductor (``n_ior + i k``), dimensionless, in
+        [0, 1e100]; None for a dielectric. (Beyond these bounds the squared index ratios
+        of the Fresnel factor leave the float range.)
     s, d : float
         Specular and diffuse weights, each in [0, 1], with ``s + d = 1``.
     albedo : float
@@ -602,44 +841,51 @@ def cook_torrance(
     float or numpy.ndarray
         BRDF in 1/sr, of the broadcast shape of the angles.
 
+    Raises
+    ------
+    ValueError
+        When an angle or parameter is outside its allowed range.
+
     Examples
     --------
     >>> f = cook_torrance(0.0, 0.0, 0.0, m=0.2, n_ior=1.5)  # D(0) G F / 4
     >>> round(f * 4 * 3.141592653589793 * 0.2**2 / 0.04, 10)
     1.0
     """
-    m_ = _check_range("m", m, 0.0, np.inf, lo_open=True, hi_open=True)
-    n_ = _check_range("n_ior", n_ior, 0.0, np.inf, lo_open=True, hi_open=True)
+    m_ = _check_roughness(m, distribution)
+    n_ = _check_range("n_ior", n_ior, 1.0 / _INDEX_MAX, _INDEX_MAX)
     k_ = None
     if k_complex is not None:
-        k_ = _check_range("k_complex", k_complex, 0.0, np.inf, hi_open=True)
+        k_ = _check_range("k_complex", k_complex, 0.0, _INDEX_MAX)
     s_ = _check_range("s", s, 0.0, 1.0)
     d_ = _check_range("d", d, 0.0, 1.0)
     if abs(s_ + d_ - 1.0) > 1e-9:
         raise ValueError(f"s + d = {s_ + d_!r} outside allowed range: must equal 1")
     a_ = _check_range("albedo", albedo, 0.0, 1.0)
-    if distribution not in DISTRIBUTIONS:
-        raise ValueError(f"distribution = {distribution!r} not one of {DISTRIBUTIONS}")
 
-    c = _cosines(theta_i, theta_o, phi)
     diffuse = d_ * a_ * _INV_PI
     if s_ == 0.0:
-        return _shaped(np.full(c.n_l.shape, diffuse))
+        return _shaped(np.full(_check_angles(theta_i, theta_o, phi)[3], diffuse))
 
-    D = np.asarray(microfacet_distribution(c.n_h, m_, distribution))
-    cos_f = np.clip(c.v_h, 0.0, 1.0)
+    g = _geometry(theta_i, theta_o, phi)
+    # D from tan(alpha) of the geometry, not from N.H (which rounds to 1 within about
+    # 1e-8 rad of the mirror direction, wider than the lobe for small m)
+    D = _facet_density(g.tan2_h(), m_, distribution)
+    norm2 = g.norm2()  # |L + V|^2 = 4 (V.H)^2
+    cos_f = np.minimum(0.5 * np.sqrt(norm2), 1.0)  # V.H, 0 only where L = -V
     if k_ is None:
         F = np.asarray(reflectance(cos_f, 1.0, n_))
     else:
         F = np.asarray(conductor_reflectance(cos_f, 1.0, complex(n_, k_)))
-    # G / ((N.L)(N.V)) = min(1/(NL NV), 2 NH/(VH NL), 2 NH/(VH NV)): finite as NL -> 0
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        g_ratio = np.fmin(
-            1.0 / (c.n_l * c.n_v),
-            np.fmin(2.0 * c.n_h / (c.v_h * c.n_l), 2.0 * c.n_h / (c.v_h * c.n_v)),
+    # G / ((N.L)(N.V)) = min(1/(NL NV), 2 NH/(VH NL), 2 NH/(VH NV))
+    #                  = min(1/(NL NV), 4 (NL + NV)/(|L + V|^2 max(NL, NV))),
+    # finite as NL -> 0 or NV -> 0 (NL NV >= 6e-32 where both are positive); where both
+    # vanish it is NaN (0/0) and so is the specular term, which fmax maps to its 0 there
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g_ratio = np.minimum(
+            1.0 / (g.n_l * g.n_v), 4.0 * g.z_sum / np.maximum(g.n_l, g.n_v) / norm2
         )
-        specular = 0.25 * D * F * g_ratio
-    specular = np.where(np.isfinite(specular) & (D > 0.0), specular, 0.0)
+        specular = np.fmax(0.25 * D * F * g_ratio, 0.0)
     return _shaped(s_ * specular + diffuse)
 
 
@@ -665,9 +911,9 @@ def cook_torrance_mixture(
     phi : array_like
         Relative azimuth in degrees (0: light's side, 180: mirror side).
     m : float
-        Roughness, > 0 (Beckmann rms slope, dimensionless).
+        Roughness (Beckmann rms slope, dimensionless), in [1e-100, 1e100].
     n_ior : float
-        Refractive index of the surface (dimensionless), > 0.
+        Refractive index of the surface (dimensionless), in [1e-100, 1e100].
     s : float
         Specular weight in [0, 1]; the diffuse weight is ``d = 1 - s``.
     albedo : float
@@ -755,9 +1001,13 @@ def directional_albedo(
     theta_i : array_like
         Incidence angles, degrees in [0, 90].
     n_theta, n_phi : int
-        Gauss-Legendre points (per panel) in :math:`\cos\theta_o` and in :math:`\phi`.
+        Gauss-Legendre points (per panel) in :math:`\cos\theta_o` and in :math:`\phi`,
+        integers in [1, 1000] (the rule's nodes cost O(n^3); for sharper integrands raise
+        ``levels``).
     levels : int
-        Graded panels per side of the mirror direction on each axis (0: none).
+        Graded panels per side of the mirror direction on each axis (0: none), an integer
+        in [0, 30] (beyond about 26 the panels at 180 deg azimuth are narrower than the
+        float spacing there).
     **params
         Parameters of the model.
 
@@ -765,6 +1015,12 @@ def directional_albedo(
     -------
     float or numpy.ndarray
         :math:`\rho` of the shape of ``theta_i``.
+
+    Raises
+    ------
+    ValueError
+        When ``model``, ``theta_i``, ``n_theta``, ``n_phi`` or ``levels`` is outside its
+        allowed range (the model checks its own parameters).
 
     Examples
     --------
@@ -780,16 +1036,14 @@ def directional_albedo(
     else:
         raise ValueError(f"model must be one of {sorted(MODELS)} or a callable, got {model!r}")
     ti = _check_theta("theta_i", theta_i)
-    for name, value in (("n_theta", n_theta), ("n_phi", n_phi)):
-        if int(value) != value or value < 1:
-            raise ValueError(f"{name} = {value!r} outside allowed range: integer >= 1")
-    if int(levels) != levels or levels < 0:
-        raise ValueError(f"levels = {levels!r} outside allowed range: integer >= 0")
-    phi, w_phi = _graded_rule(0.0, np.pi, np.pi, int(n_phi), int(levels))
+    n_theta = _check_count("n_theta", n_theta, 1, _N_QUAD_MAX)
+    n_phi = _check_count("n_phi", n_phi, 1, _N_QUAD_MAX)
+    levels = _check_count("levels", levels, 0, _LEVELS_MAX)
+    phi, w_phi = _graded_rule(0.0, np.pi, np.pi, n_phi, levels)
     phi_deg = np.degrees(phi)
     out = np.empty(ti.shape)
     for idx, t in np.ndenumerate(ti):
-        mu, w_mu = _graded_rule(0.0, float(np.cos(np.radians(t))), 1.0, int(n_theta), int(levels))
+        mu, w_mu = _graded_rule(0.0, float(_sin_cos_deg(t)[1]), 1.0, n_theta, levels)
         theta_o = np.degrees(np.arccos(np.clip(mu, 0.0, 1.0)))
         f = np.asarray(func(float(t), theta_o[:, None], phi_deg[None, :], **params))
         f = np.broadcast_to(f, (mu.size, phi.size))

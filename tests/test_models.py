@@ -251,7 +251,7 @@ def test_distribution_special_values():
         assert microfacet_distribution(0.0, m) == 0.0
     assert gaussian_norm(1e-3) * math.pi * 1e-6 == pytest.approx(1.0, rel=1e-6)
     assert gaussian_norm(0.3) == gaussian_norm(0.3)  # cached, deterministic
-    assert gaussian_norm.cache_info().hits >= 1
+    assert models._gaussian_norm.cache_info().hits >= 1  # the cache behind the check
     # small m: the Gaussian in alpha and the Beckmann in tan(alpha) agree near alpha = 0
     c = np.cos(np.linspace(0.0, 0.02, 5))
     np.testing.assert_allclose(
@@ -359,6 +359,132 @@ def test_grazing_values_are_finite_or_documented():
     assert math.isfinite(phong(90.0, 30.0, 180.0, 0.0, 1.0, 2.0, normalized=True))
 
 
+# --- extreme parameters: exact where finite, named errors where the float range ends ----
+
+BIG_INT = 10**400  # beyond the float range
+
+
+def _mirror_plane(theta_i, theta_o):
+    """Angle (rad) between V and R, and between H and N, for phi = 180 (plane of incidence).
+
+    Differences of the float inputs are exact here (Sterbenz), so these are the true angles.
+    """
+    delta = math.radians(abs(theta_o - theta_i))
+    return delta, 0.5 * delta
+
+
+def _log_cos(x):
+    return math.log1p(-2.0 * math.sin(0.5 * x) ** 2)  # log(cos x) to full precision
+
+
+@pytest.mark.parametrize(
+    "theta_i, theta_o, n",
+    [
+        (30.0, 30.0 + 1e-6, 1e14),  # R.V rounds to 1 - 1 ulp: was 0.7% off
+        (30.0, 30.0 + 1e-7, 1e300),  # R.V rounds to 1: was (n + 2)/(2 pi), not 0
+        (30.0, 30.0, 1e300),  # the exact mirror direction: finite (n + 2)/(2 pi) k_s
+        (0.0, 2.2e-147, 1e300),  # cos^n = e^-737 (subnormal), times 1.6e299: 6.75e-22
+        (60.0, 60.0 - 3e-5, 1e10),
+    ],
+)
+def test_sharp_normalized_lobes_are_exact_next_to_the_mirror(theta_i, theta_o, n):
+    """Huge n: the normalized lobe tends to a delta about R, but at a finite n its value
+    at a given direction is (n + 2)/(2 pi) k_s cos(delta)^n: exact to rounding, also where
+    R.V (or N.H) itself rounds to 1 and where cos^n is subnormal."""
+    delta, alpha = _mirror_plane(theta_i, theta_o)
+    want = 0.6 * math.exp(math.log((n + 2) / (2 * math.pi)) + n * _log_cos(delta))
+    got = phong(theta_i, theta_o, 180.0, k_d=0.0, k_s=0.6, n=n, normalized=True)
+    assert math.isfinite(got)
+    assert got == pytest.approx(want, rel=1e-9, abs=1e-300)
+    want = 0.6 * math.exp(math.log((n + 8) / (8 * math.pi)) + n * _log_cos(alpha))
+    got = blinn_phong(theta_i, theta_o, 180.0, k_d=0.0, k_s=0.6, n=n, normalized=True)
+    assert got == pytest.approx(want, rel=1e-9, abs=1e-300)
+
+
+@pytest.mark.parametrize("distribution", DISTRIBUTIONS)
+@pytest.mark.parametrize(
+    "theta_i, theta_o, m",
+    [(30.0, 30.0 + 1e-6, 1e-7), (45.0, 45.0 - 3e-7, 1e-8), (30.0, 30.0, 1e-100)],
+)
+def test_small_roughness_cook_torrance_is_exact_next_to_the_mirror(
+    theta_i, theta_o, m, distribution
+):
+    """m far below the 1e-8 rad within which N.H rounds to 1: D from the true facet angle
+    (was 1% and 7% off); at the exact mirror with the smallest m, the finite 1/(pi m^2)."""
+    _, alpha = _mirror_plane(theta_i, theta_o)
+    if distribution == "beckmann":
+        D = math.exp(-((math.tan(alpha) / m) ** 2)) / (math.pi * m * m * math.cos(alpha) ** 4)
+    else:
+        D = gaussian_norm(m) * math.exp(-((alpha / m) ** 2))
+    v_h = math.cos(math.radians(0.5 * (theta_i + theta_o)))
+    n_l, n_v = (math.cos(math.radians(t)) for t in (theta_i, theta_o))
+    want = D * reflectance(v_h, 1.0, 1.5) / (4 * n_l * n_v)  # G = 1 next to the mirror
+    got = cook_torrance(theta_i, theta_o, 180.0, m=m, n_ior=1.5, distribution=distribution)
+    assert got == pytest.approx(want, rel=1e-9, abs=1e-300)
+
+
+def test_beckmann_at_tiny_cos_alpha_is_its_limit():
+    """cos^4(alpha) underflows for cos(alpha) < 1e-81: D is its limit 0, not NaN (0/0)."""
+    c = np.array([0.0, 5e-324, 1e-300, 1e-200, 1e-100])
+    for m in (0.3, 1.0, 1e-100):
+        np.testing.assert_array_equal(microfacet_distribution(c, m), 0.0)
+    # large m: tan(alpha)/m = 1 at cos(alpha) = 1/m, D = exp(-1) m^2 / pi (cos^4 = m^-4)
+    got = microfacet_distribution(1e-100, 1e100)
+    assert got == pytest.approx(math.exp(-1.0) * 1e200 / math.pi, rel=1e-12)
+
+
+def test_grazing_cosines_keep_their_relative_precision():
+    """cos(theta) near 90 deg as sin(90 - theta): np.cos(np.radians(90 - 1e-12)) is 0.1% off."""
+    for ti in (90.0 - 1e-12, 90.0 - 1e-9, 89.99):
+        want = 1.0 / math.sin(math.radians(90.0 - ti))  # k_s lobe / cos(theta_i), lobe 1
+        assert phong(ti, 0.0, 0.0, k_d=0.0, k_s=1.0, n=0.0) == pytest.approx(want, rel=1e-13)
+
+
+GRID = np.meshgrid(
+    [0.0, 5e-324, 1e-8, 30.0, 89.9999999, np.nextafter(90.0, 0.0), 90.0],
+    [0.0, 5e-324, 1e-8, 30.0, 89.9999999, np.nextafter(90.0, 0.0), 90.0],
+    [0.0, 90.0, 180.0 - 1e-12, 180.0, -540.0],
+    indexing="ij",
+)
+LARGEST = float(np.finfo(float).max)
+EXTREMES = [
+    ("phong-n-max", lambda i, o, p: phong(i, o, p, 0.5, 0.5, LARGEST, normalized=True)),
+    ("blinn-n-max", lambda i, o, p: blinn_phong(i, o, p, 0.5, 0.5, LARGEST, normalized=True)),
+    ("phong-n-tiny", lambda i, o, p: phong(i, o, p, 0.0, 1.0, 5e-324, normalized=True)),
+    ("ct-m-min", lambda i, o, p: cook_torrance(i, o, p, m=1e-100)),
+    ("ct-m-max-beckmann", lambda i, o, p: cook_torrance(i, o, p, m=1e100)),
+    ("ct-m-min-gauss", lambda i, o, p: cook_torrance(i, o, p, m=1e-100, distribution="gaussian")),
+    ("ct-m-huge-gauss", lambda i, o, p: cook_torrance(i, o, p, m=LARGEST, distribution="gaussian")),
+    ("ct-n-min", lambda i, o, p: cook_torrance(i, o, p, m=0.3, n_ior=1e-100)),
+    ("ct-n-max", lambda i, o, p: cook_torrance(i, o, p, m=0.3, n_ior=1e100)),
+    ("ct-conductor-max", lambda i, o, p: cook_torrance(i, o, p, 0.3, n_ior=1e100, k_complex=1e100)),
+    ("ct-conductor-min", lambda i, o, p: cook_torrance(i, o, p, 0.3, n_ior=1e-100, k_complex=0.0)),
+]
+
+
+@pytest.mark.parametrize("label, f", EXTREMES, ids=_ids(EXTREMES))
+def test_allowed_extremes_are_finite(label, f):
+    """The bounds of every range, at 0, grazing (90 and one float below) and mirror angles."""
+    value = f(*GRID)
+    assert np.all(np.isfinite(value)) and np.all(value >= 0.0)
+
+
+def test_classic_k_s_bound_keeps_grazing_values_finite():
+    """k_s <= 1e290: k_s / cos(theta_i) is finite for every float theta_i < 90."""
+    below_90 = np.nextafter(90.0, 0.0)
+    for func in (phong, blinn_phong):
+        assert math.isfinite(func(below_90, below_90, 180.0, 0.0, 1e290, 0.0))
+        assert func(90.0, 30.0, 180.0, 0.0, 1e290, 2.0) == math.inf  # documented divergence
+
+
+def test_roughness_limits_of_the_distributions():
+    """D of the Gaussian tends to 1/pi (uniform) for large m; Beckmann's peak is in range."""
+    c = np.array([0.0, 0.3, 1.0])
+    np.testing.assert_allclose(microfacet_distribution(c, 1e300, "gaussian"), 1 / math.pi)
+    assert gaussian_norm(1e-100) * math.pi * 1e-200 == pytest.approx(1.0, rel=1e-9)
+    assert microfacet_distribution(1.0, 1e-100) == pytest.approx(1e200 / math.pi, rel=1e-12)
+
+
 # --- vectorization ---------------------------------------------------------------------
 
 ALL_FORMS = RECIPROCAL + [
@@ -451,6 +577,32 @@ BAD_CALLS = [
     ("levels", lambda: directional_albedo("lambert", 10.0, levels=-1, albedo=0.5)),
     ("model", lambda: directional_albedo("blinn_phong", 10.0, k_d=0.1, k_s=0.5, n=2)),
     ("model", lambda: directional_albedo(3, 10.0)),
+    # extreme values: named, never a ZeroDivisionError, OverflowError, NaN or inf
+    ("m", lambda: gaussian_norm(5e-324)),
+    ("m", lambda: gaussian_norm([0.3])),
+    ("m", lambda: microfacet_distribution(1.0, 5e-324)),
+    ("m", lambda: microfacet_distribution(0.5, 5e-324, "gaussian")),
+    ("m", lambda: microfacet_distribution(0.5, 1.01e100)),
+    ("m", lambda: cook_torrance(10, 10, 0, m=5e-324)),
+    ("m", lambda: cook_torrance(10, 10, 0, m=1e300)),
+    ("m", lambda: cook_torrance_mixture(10, 10, 0, m=1e-101, n_ior=1.5, s=0.5, albedo=0.5)),
+    ("n_ior", lambda: cook_torrance(10, 10, 0, m=0.2, n_ior=1e-200)),
+    ("k_complex", lambda: cook_torrance(10, 10, 0, m=0.2, n_ior=1.0, k_complex=1e300)),
+    ("k_s", lambda: phong(10, 10, 0, k_d=0.0, k_s=1e300, n=2)),
+    ("k_s", lambda: blinn_phong(10, 10, 0, k_d=0.0, k_s=1e300, n=2)),
+    ("n", lambda: phong(10, 10, 0, k_d=0.1, k_s=0.5, n=BIG_INT)),
+    ("n", lambda: blinn_phong(10, 10, 0, k_d=0.1, k_s=0.5, n=math.inf)),
+    ("albedo", lambda: lambert(10, 10, 0, albedo=BIG_INT)),
+    ("theta_i", lambda: lambert(BIG_INT, 10, 0, albedo=0.5)),
+    ("theta_o", lambda: phong(10, [10, BIG_INT], 0, k_d=0.1, k_s=0.5, n=2)),
+    ("phi", lambda: lambert(10, 10, BIG_INT, albedo=0.5)),
+    ("cos_alpha", lambda: microfacet_distribution(BIG_INT, 0.2)),
+    ("n_h", lambda: shadowing_masking(float("nan"), 0.5, 0.5, 0.5)),
+    ("v_h", lambda: shadowing_masking(0.5, 0.5, 0.5, -0.1)),
+    ("n_theta", lambda: directional_albedo("lambert", 10.0, n_theta=math.inf, albedo=0.5)),
+    ("n_phi", lambda: directional_albedo("lambert", 10.0, n_phi=1001, albedo=0.5)),
+    ("levels", lambda: directional_albedo("lambert", 10.0, levels=math.nan, albedo=0.5)),
+    ("levels", lambda: directional_albedo("lambert", 10.0, levels=31, albedo=0.5)),
 ]
 
 
