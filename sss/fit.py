@@ -95,6 +95,8 @@ MIN_AUTOCORR_TIMES = _mcmc.MIN_AUTOCORR_TIMES  # see sss.mcmc
 _BIN_AVERAGE_RTOL = 1e-9
 #: Residual used for a parameter set where the model is invalid or not finite.
 _BAD_RESIDUAL = 1e10
+#: Smallest datum sigma, 1/sr: sigma^2 and 1/sigma^2 must be finite and non-zero.
+_SIGMA_MIN = math.sqrt(sys.float_info.min)
 
 _PHI_CONVENTION = (
     "phi = phi_o - phi_i, folded onto [0, 180] deg (the BRDF is even in phi); "
@@ -502,7 +504,12 @@ def _resolve_table(
     if isinstance(table, (str, os.PathLike)):
         from .io import load
 
-        table = load(table)
+        try:
+            table = load(table)
+        except (OSError, KeyError) as exc:
+            raise ValueError(
+                f"table = {os.fspath(table)!r}: cannot read as an sss HDF5 results file ({exc})"
+            ) from None
     from .io import Results
 
     if isinstance(table, Results):
@@ -707,9 +714,11 @@ def fit_model(
     Raises
     ------
     ValueError
-        For an unknown model (listing the allowed names), a table with no usable bins
-        (or no more bins than parameters), or an option outside its allowed range (naming
-        the argument and the range).
+        For an unknown model (listing the allowed names), an unreadable table file, a
+        table with no usable bins (or no more bins than parameters), a datum whose
+        ``sigma_b`` is below ``sqrt(sys.float_info.min)`` 1/sr (``1/sigma_b^2`` would
+        overflow), a non-finite ``chi2`` at the best fit, or an option outside its allowed
+        range (naming the argument and the range).
 
     Warns
     -----
@@ -740,6 +749,8 @@ def fit_model(
     n_restarts = _check_int("n_restarts", n_restarts, 0)
     try:
         floor = float(min_stderr_fraction)
+        if isinstance(min_stderr_fraction, (bool, np.bool_)):
+            floor = float("nan")
     except (TypeError, ValueError):
         floor = float("nan")
     if not (math.isfinite(floor) and floor >= 0.0):
@@ -777,7 +788,13 @@ def fit_model(
             f"{model!r}: at least {n_par + 1} are needed"
         )
     data = brdf[usable]
-    sigma = np.sqrt(err[usable] ** 2 + (floor * data) ** 2)
+    sigma = np.hypot(err[usable], floor * data)  # no underflow of err^2 to 0
+    if np.any(sigma < _SIGMA_MIN):
+        raise ValueError(
+            f"{int(np.sum(sigma < _SIGMA_MIN))} usable bin(s) have sigma = "
+            f"{float(sigma.min()):g} 1/sr (brdf_stderr and the floor min_stderr_fraction * "
+            f"brdf); allowed: sigma >= {_SIGMA_MIN:.3g} 1/sr, whose 1/sigma^2 is finite"
+        )
 
     averager = _BinAverager(theta_i[sel], t_edges, p_edges, n_quad)
     obj = _Objective(spec, kwargs, averager, usable[sel], data, sigma)
@@ -841,6 +858,12 @@ def fit_model(
     residual_table = np.full(brdf.shape, np.nan)
     residual_table[usable] = (data - model_table[usable]) / sigma
     chi2 = float(np.sum(residual_table[usable] ** 2))
+    if not math.isfinite(chi2):
+        raise ValueError(
+            f"chi2 = {chi2} at the best fit of {model!r}: the table's values or standard "
+            "errors are out of the range where (f_b - m_b) / sigma_b can be squared (allowed: "
+            "finite brdf and brdf_stderr of a BRDF table, 1/sr)"
+        )
     dof = n_data - n_par
 
     from scipy.stats import chi2 as chi2_dist

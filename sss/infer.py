@@ -27,9 +27,10 @@ The prior config
 
 ``unknowns`` maps parameter paths (the paths of ``[sweep]``: ``"layer.I.KEY"``,
 ``"stack.n_above"``, ``"stack.n_below"``) to ``{ prior = "uniform" | "loguniform", low,
-high }``. ``loguniform`` is flat in ``log(x)`` and needs ``low > 0``. Paths and values are
-checked like sweep entries (:func:`sss.config.parse_config`, with the scene evaluated at
-every corner of the prior box); problems are reported as ``FILE: KEY: what is wrong
+high }``, ``high - low > MIN_PRIOR_WIDTH max(|low|, |high|)`` (walkers in a narrower box
+cannot be told apart). ``loguniform`` is flat in ``log(x)`` and needs ``low > 0``. Paths
+and values are checked like sweep entries (:func:`sss.config.parse_config`, with the scene
+evaluated at every corner of the prior box); problems are reported as ``FILE: KEY: what is wrong
 (allowed: ...)`` in a :class:`sss.config.ConfigError`. A prior config describes one scene:
 it has no ``[sweep]``. ``simulation.tolerance`` is the accuracy the analytic model must meet
 (see below); ``simulation.theta_i`` and the bins fix the table the data and the surrogate
@@ -152,7 +153,8 @@ with ``#`` are comments; other columns are ignored). Each CSV row is a bin of th
 config's binning, given by its centre: a row is mapped to the nearest bin centre and refused
 unless it lies within :data:`BIN_TOLERANCE` of a bin width of it (``theta_i`` within
 :data:`THETA_I_TOLERANCE` deg of an angle of ``simulation.theta_i``). :func:`write_csv`
-writes a table in this format.
+writes a table in this format. A standard error must lie in :data:`SIGMA_RANGE` (its square
+a normal float); a likelihood that is zero over the whole prior box is refused.
 
 Conventions: angles in degrees, ``phi = phi_o - phi_i`` folded onto [0, 180] (0: light side),
 BRDF ``f_r = dL_o / (L_i cos theta_i dw_i)`` in 1/sr, bin averages (PHYSICS.md sections 1-2).
@@ -256,6 +258,10 @@ SURROGATE_NOISE_RATIO = 0.1
 PERCENTILES: tuple[float, ...] = (2.5, 16.0, 50.0, 84.0, 97.5)
 #: Relative slack allowed when checking that the prior box lies inside the surrogate grid.
 _GRID_RTOL = 1e-9
+#: Allowed range of a datum's standard error, 1/sr: its square must be a normal float.
+SIGMA_RANGE: tuple[float, float] = (math.sqrt(sys.float_info.min), math.sqrt(sys.float_info.max))
+#: Narrowest prior box, relative to ``max(|low|, |high|)`` (walkers must be distinguishable).
+MIN_PRIOR_WIDTH = 1e-9
 
 
 class InferError(ValueError):
@@ -552,6 +558,12 @@ def load_prior(path: str | os.PathLike) -> PriorConfig:
                 add(key, f"low = {bounds['low']:g} is not below high = {bounds['high']:g}",
                     "low < high")  # fmt: skip
                 ok = False
+            if ok and not bounds["high"] - bounds["low"] > MIN_PRIOR_WIDTH * max(
+                abs(bounds["low"]), abs(bounds["high"])
+            ):
+                add(key, f"the box [{bounds['low']!r}, {bounds['high']!r}] is too narrow to "
+                    "sample", f"high - low > {MIN_PRIOR_WIDTH:g} x max(|low|, |high|)")  # fmt: skip
+                ok = False
             if ok and prior == "loguniform" and bounds["low"] <= 0.0:
                 add(f"{key}.low", f"{bounds['low']:g} <= 0 for a loguniform prior", "low > 0")
                 ok = False
@@ -689,6 +701,11 @@ def _as_result(data: Any, data_case: int) -> tuple[Result, str]:
         return data, "Result"
     if isinstance(data, Results):
         results, where = data, str(data.path)
+    elif not isinstance(data, (str, os.PathLike)):
+        raise InferError(
+            "data must be an sss.result.Result, an sss.io.Results or the path of an sss HDF5 "
+            f"table or a .csv file, got {type(data).__name__}"
+        )
     else:
         path = pathlib.Path(data)
         if not path.is_file():
@@ -759,6 +776,12 @@ def load_data(data: Any, prior: PriorConfig, data_case: int = 0) -> Observations
         )
     f = np.asarray(result.brdf, dtype=np.float64)
     s = np.asarray(result.brdf_stderr, dtype=np.float64)
+    shape = (theta_i.size, edges_o.size - 1, edges_p.size - 1)
+    if f.shape != shape or s.shape != shape:
+        raise InferError(
+            f"{where}: brdf {f.shape} and brdf_stderr {s.shape} must have the shape (T, O, P) = "
+            f"{shape} of the table's theta_i and bins"
+        )
     ok = np.isfinite(f) & np.isfinite(s) & (s > 0.0)
     notes = []
     if not ok.all():
@@ -768,6 +791,13 @@ def load_data(data: Any, prior: PriorConfig, data_case: int = 0) -> Observations
         )
     if not ok.any():
         raise InferError(f"{where}: no bin has a finite value with a standard error > 0")
+    odd = ok & ~((s >= SIGMA_RANGE[0]) & (s <= SIGMA_RANGE[1]))
+    if odd.any():
+        raise InferError(
+            f"{where}: {int(odd.sum())} bin(s) with a standard error of "
+            f"{float(s[odd][0]):g} 1/sr (allowed: in [{SIGMA_RANGE[0]:.3g}, "
+            f"{SIGMA_RANGE[1]:.3g}] 1/sr, or 0 / non-finite for a bin without data)"
+        )
     order = np.argsort(theta_i)
     ti, o, p = np.nonzero(ok[order])
     return Observations(
@@ -848,8 +878,11 @@ def _read_csv(path: pathlib.Path, prior: PriorConfig) -> Observations:
                 f"prior config ({cp.size} bins over [0, 180]; allowed: "
                 f"{', '.join(f'{c:g}' for c in cp)} within {BIN_TOLERANCE:.0%} of a bin width)"
             )
-        if not s_v[r] > 0.0:
-            problems.append(f"line {line}: sigma = {s_v[r]:g} (allowed: sigma > 0, 1/sr)")
+        if not SIGMA_RANGE[0] <= s_v[r] <= SIGMA_RANGE[1]:
+            problems.append(
+                f"line {line}: sigma = {s_v[r]:g} (allowed: sigma in "
+                f"[{SIGMA_RANGE[0]:.3g}, {SIGMA_RANGE[1]:.3g}], 1/sr)"
+            )
     if not problems:
         seen: dict[tuple[int, int, int], int] = {}
         for r, line in enumerate(lines_data):
@@ -1527,6 +1560,18 @@ class InferenceResult:
         }
 
 
+def _check_int(name: str, value: Any, lo: int) -> int:
+    """An integer argument ``>= lo`` (an integral float counts); ValueError naming it."""
+    ok = isinstance(value, (int, np.integer)) or (
+        isinstance(value, (float, np.floating)) and float(value).is_integer()
+    )
+    if isinstance(value, (bool, np.bool_)) or not ok:
+        raise ValueError(f"{name} must be an integer (allowed: >= {lo}), got {value!r}")
+    if int(value) < lo:
+        raise ValueError(f"{name} = {int(value)} (allowed: >= {lo})")
+    return int(value)
+
+
 def _forward_model(
     prior: PriorConfig,
     obs: Observations,
@@ -1687,17 +1732,30 @@ def infer(
         Bad data, a missing or mismatched surrogate, a prior outside its grid, a refused
         analytic model.
     ValueError
-        Bad sampler settings.
+        Bad sampler settings or argument types (``n_walkers``, ``n_steps``, ``seed``,
+        ``data_case`` not integers in their ranges; ``prior_config`` or ``surrogate`` not
+        paths).
     """
     import emcee
 
+    if not isinstance(prior_config, (str, os.PathLike, PriorConfig)):
+        raise ValueError(
+            f"prior_config must be the path of a prior config or a PriorConfig, got "
+            f"{type(prior_config).__name__}"
+        )
+    if surrogate is not None and not isinstance(surrogate, (str, os.PathLike)):
+        raise ValueError(
+            f"surrogate must be the path of a surrogate table or None, got "
+            f"{type(surrogate).__name__}"
+        )
+    n_walkers = _check_int("n_walkers", n_walkers, 1)
+    n_steps = _check_int("n_steps", n_steps, 2)
+    seed = _check_int("seed", seed, 0)
+    data_case = _check_int("data_case", data_case, 0)
     prior = prior_config if isinstance(prior_config, PriorConfig) else load_prior(prior_config)
     d = len(prior.unknowns)
-    n_walkers, n_steps = int(n_walkers), int(n_steps)
     if n_walkers < 2 * d or n_walkers % 2:
         raise ValueError(f"n_walkers = {n_walkers} (allowed: an even number >= 2 x {d} unknowns)")
-    if n_steps < 2:
-        raise ValueError(f"n_steps = {n_steps} (allowed: >= 2)")
     if model is not None and model not in MODELS:
         raise ValueError(f"model = {model!r} (allowed: {', '.join(MODELS)})")
     which = model or prior.model
@@ -1725,6 +1783,13 @@ def infer(
     n_pre = max(PRE_RUN_MIN_STEPS, math.ceil(PRE_RUN_FRACTION * n_steps))
     state = pre.run_mcmc(p0, n_pre, progress=progress)
     p1, lp1 = np.array(state.coords), np.array(state.log_prob)
+    if not np.isfinite(lp1).any():
+        raise InferError(
+            f"{obs.source}: the likelihood is zero (log L = -inf or NaN) at every walker after "
+            f"the {n_pre}-step pre-run: the data values or standard errors are out of the range "
+            "the forward model's floats can compare (allowed: finite chi2 somewhere in the "
+            "prior box)"
+        )
     notes = list(obs.notes)
     far = lp1 < np.max(lp1) - STUCK_LOG_PROB * max(1, d)
     if far.any():
@@ -1763,7 +1828,7 @@ def infer(
     x_map = post.natural(sampler.get_chain(flat=True)[best])
     chi2_map = float(post.chi2_logl(x_map)[0][0])
     noise_ratio = float(np.median(post.predict(x_map)[1][0] / post.s2))
-    if noise_ratio > SURROGATE_NOISE_RATIO:
+    if noise_ratio > SURROGATE_NOISE_RATIO and math.isfinite(noise_ratio):
         notes.append(
             f"the surrogate's Monte Carlo variance is {noise_ratio:.2g} x the data's (median "
             "over the bins, at the MAP): a noisy surrogate lets the posterior follow the noise "

@@ -326,6 +326,29 @@ def test_validation_errors(mc_table):
         fit_model(tiny, "lambert")
 
 
+def test_tiny_and_huge_standard_errors_keep_their_weight(mc_table, tmp_path):
+    # brdf_stderr^2 used to underflow to 0 (sigma = 0: an infinite weight, chi2 = inf and a
+    # wrong optimum) or (floor f)^2 to overflow (sigma = inf: the bin silently dropped)
+    err = mc_table.brdf_stderr.copy()
+    ok = np.flatnonzero((err > 0).ravel())
+    err.flat[ok[0]] = 1e-170
+    tiny = dataclasses.replace(mc_table, brdf_stderr=err)
+    with pytest.raises(ValueError, match=r"sigma = 1e-170 1/sr .*allowed: sigma >= 1\.49e-154"):
+        fit_model(tiny, "lambert", mcmc=False, min_stderr_fraction=0.0)
+    brdf = mc_table.brdf.copy()
+    brdf.flat[ok[0]] = 1e300  # sigma = floor * f = 1e298: residual 1 / floor = 100 sigma
+    huge = dataclasses.replace(mc_table, brdf=brdf)
+    fit = fit_model(huge, "lambert", mcmc=False, min_stderr_fraction=0.01)
+    assert fit.residual_table.flat[ok[0]] == pytest.approx(100.0, rel=1e-9)
+    assert fit.chi2 == pytest.approx(np.nansum(fit.residual_table**2), rel=1e-12)
+    with pytest.raises(ValueError, match="min_stderr_fraction"):
+        fit_model(mc_table, "lambert", mcmc=False, min_stderr_fraction=True)
+    (tmp_path / "not.h5").write_text("not HDF5")
+    for path in (tmp_path / "missing.h5", tmp_path / "not.h5"):
+        with pytest.raises(ValueError, match=r"cannot read as an sss HDF5 results file"):
+            fit_model(path, "lambert", mcmc=False)
+
+
 # --------------------------------------------------------------------------------------
 # (6) reproducibility
 # --------------------------------------------------------------------------------------

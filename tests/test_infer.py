@@ -8,6 +8,7 @@ built with ``make_surrogate`` (the sweep config run through ``sss.cli``) on smal
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from pathlib import Path
@@ -362,6 +363,8 @@ def test_bad_prior_tables_are_reported(tmp_path):
         'unknown = { "layer.0.albedo" = { prior = "uniform", low = 0.5, high = 0.9 } }': (
             r"infer\.unknown: unknown key, did you mean 'unknowns'\?"
         ),
+        'unknowns = { "layer.0.albedo" = { prior = "uniform", low = 0.9, '
+        "high = 0.9000000000000001 } }": r"the box \[0\.9, 0\.9000000000000001\] is too narrow",
         'model = "analytical"\nunknowns = { "layer.0.albedo" = { prior = "uniform", '
         "low = 0.5, high = 0.9 } }": r"infer\.model: unknown value .analytical., did you mean",
     }
@@ -427,6 +430,39 @@ def test_bad_data_and_surrogates_are_refused(albedo, tmp_path):
     no_sur = write(albedo.dir / "nosur.toml", ALBEDO_PRIOR.replace('surrogate = "sur.h5"\n', ""))
     with pytest.raises(inf.InferError, match="no surrogate table"):
         inf.infer(albedo.data, no_sur, model="auto")
+
+
+def test_bad_arguments_and_out_of_float_range_data_are_refused(albedo, tmp_path):
+    bad = [
+        ({"n_walkers": 8.5}, r"n_walkers must be an integer \(allowed: >= 1\), got 8\.5"),
+        ({"n_walkers": math.inf}, "n_walkers must be an integer"),
+        ({"n_steps": True}, "n_steps must be an integer"),
+        ({"seed": 1.5}, "seed must be an integer"),
+        ({"data_case": -1}, r"data_case = -1 \(allowed: >= 0\)"),
+        ({"surrogate": 5}, "surrogate must be the path"),
+    ]
+    for kwargs, match in bad:
+        with pytest.raises(ValueError, match=match):
+            inf.infer(albedo.data, albedo.prior, **kwargs)
+    with pytest.raises(inf.InferError, match="data must be an sss.result.Result"):
+        inf.infer(None, albedo.prior)
+    with pytest.raises(ValueError, match="prior_config must be"):
+        inf.infer(albedo.data, 3)
+    short = dataclasses.replace(albedo.data, brdf=albedo.data.brdf[:, :3])
+    with pytest.raises(inf.InferError, match=r"brdf \(2, 3, 4\) and brdf_stderr \(2, 6, 4\)"):
+        inf.infer(short, albedo.prior)
+    # a standard error whose square underflows to 0
+    tiny = write(tmp_path / "tiny.csv", "theta_i,theta_o,phi,f_r,sigma\n0,7.5,22.5,0.05,1e-300\n")
+    with pytest.raises(inf.InferError, match=r"line 2: sigma = 1e-300 \(allowed: sigma in \["):
+        inf.infer(tiny, albedo.prior, n_steps=10)
+    err = albedo.data.brdf_stderr.copy()
+    err[0, 0, 0] = 1e-300
+    with pytest.raises(inf.InferError, match="standard error of 1e-300 1/sr"):
+        inf.infer(dataclasses.replace(albedo.data, brdf_stderr=err), albedo.prior, n_steps=10)
+    # a likelihood that is zero in the whole box gave the prior back as the posterior
+    far = write(tmp_path / "far.csv", "theta_i,theta_o,phi,f_r,sigma\n0,7.5,22.5,1e200,1\n")
+    with pytest.raises(inf.InferError, match="the likelihood is zero"):
+        inf.infer(far, albedo.prior, n_walkers=4, n_steps=10)
 
 
 # ---------------------------------------------------------------------------------------------
