@@ -1567,15 +1567,40 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1, help="base seed (default 1)")
     parser.add_argument("--threads", type=int, default=None, help="numba threads")
     args = parser.parse_args(argv)
-    top = args.max_photons or (10_000 if args.quick else DEFAULT_LADDER[-1])
-    if top < 1:
-        parser.error(f"--max-photons = {top} outside allowed range >= 1")
+    for flag, value, lo, hi in (
+        ("--max-photons", args.max_photons, 1, engine.MAX_PHOTONS),
+        ("--theta-bins", args.theta_bins, 1, 1000),
+        ("--phi-bins", args.phi_bins, 1, 1000),
+        ("--seed", args.seed, 0, 2**62),  # seed + k and the reference's fit the engine's
+    ):
+        if value is not None and not lo <= value <= hi:
+            parser.error(f"{flag} = {value} outside allowed range [{lo}, {hi}]")
+    if args.budget is not None and not args.budget > 0:
+        parser.error(f"--budget = {args.budget} outside allowed range > 0")
+    try:
+        engine.check_threads(args.threads)
+    except ValueError as exc:
+        parser.error(f"--{exc}")
+    out_dir = pathlib.Path(args.out_dir)
+    try:  # before the study runs, not after
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        parser.error(f"--out-dir = {args.out_dir}: cannot create it ({exc.strerror})")
+    if not os.access(out_dir, os.W_OK | os.X_OK):
+        parser.error(f"--out-dir = {args.out_dir}: not writable")
+    top = (
+        args.max_photons
+        if args.max_photons is not None
+        else (10_000 if args.quick else DEFAULT_LADDER[-1])
+    )
     ladder = photon_ladder(top)
     bins = (
-        args.theta_bins or (9 if args.quick else 18),
-        args.phi_bins or (6 if args.quick else 18),
+        args.theta_bins if args.theta_bins is not None else (9 if args.quick else 18),
+        args.phi_bins if args.phi_bins is not None else (6 if args.quick else 18),
     )
-    budget = args.budget or (QUICK_BUDGET if args.quick else DEFAULT_BUDGET)
+    budget = (
+        args.budget if args.budget is not None else (QUICK_BUDGET if args.quick else DEFAULT_BUDGET)
+    )
     start = time.perf_counter()
     data = run_study(
         args.scenes, ladder, bins[0], bins[1], methods=args.methods, budget=budget,
@@ -1583,9 +1608,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     )  # fmt: skip
     data["meta"]["quick"] = bool(args.quick)
     stem = "accuracy_vs_time.quick" if args.quick else "accuracy_vs_time"
-    out_dir = pathlib.Path(args.out_dir)
-    js = save_study(data, out_dir / f"{stem}.json")
-    png = plot_study(data, out_dir / f"{stem}.png")
+    try:
+        js = save_study(data, out_dir / f"{stem}.json")
+        png = plot_study(data, out_dir / f"{stem}.png")
+    except OSError as exc:
+        print(format_summary(data))
+        print(f"error: cannot write the study into {out_dir}: {exc}", file=sys.stderr)
+        return 1
     print(format_summary(data))
     print(f"run time {time.perf_counter() - start:.1f} s; wrote {js} and {png}")
     return 0

@@ -54,7 +54,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from .engine import simulate
+from .engine import MAX_PHOTONS, simulate
 from .kernel import CHUNK_SIZE, floor_kernel
 from .mcml import run_mcml
 from .stack import Layer, Stack
@@ -289,6 +289,19 @@ def run(
     return report
 
 
+def _out_problem(out: Path) -> str | None:
+    """Why the JSON report cannot be written to ``out`` (checked before measuring), or None."""
+    if out.is_dir():
+        return "is a directory"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return f"cannot create its directory ({exc.strerror})"
+    if not os.access(out.parent, os.W_OK | os.X_OK):
+        return "its directory is not writable"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry: print the table and save ``results/bench.json``."""
     p = argparse.ArgumentParser(prog="python -m sss.bench", description=__doc__.split("\n")[0])
@@ -310,12 +323,15 @@ def main(argv: list[str] | None = None) -> int:
         help="an MCML 1.2.2 executable to time on the same cases (measured x MCML)",
     )
     args = p.parse_args(argv)
-    if args.photons < 1000:
-        p.error(f"--photons = {args.photons} outside allowed range >= 1000")
+    if not 1000 <= args.photons <= MAX_PHOTONS:
+        p.error(f"--photons = {args.photons} outside allowed range [1000, {MAX_PHOTONS}]")
     if args.repeats < 1:
         p.error(f"--repeats = {args.repeats} outside allowed range >= 1")
-    if not args.min_seconds >= 0.0:
-        p.error(f"--min-seconds = {args.min_seconds} outside allowed range >= 0")
+    if not 0.0 <= args.min_seconds < math.inf:
+        p.error(f"--min-seconds = {args.min_seconds} outside allowed range [0, inf)")
+    why = _out_problem(args.out)
+    if why:
+        p.error(f"--out = {args.out}: {why}")
     if args.mcml is not None and not (args.mcml.is_file() and os.access(args.mcml, os.X_OK)):
         p.error(f"--mcml = {args.mcml}: not an executable file")
     try:

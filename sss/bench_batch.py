@@ -255,9 +255,19 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--rounds = {args.rounds} outside allowed range >= 1")
     if args.cases < 10:
         p.error(f"--cases = {args.cases} outside allowed range >= 10")
-    if args.photons < 100:
-        p.error(f"--photons = {args.photons} outside allowed range >= 100")
-    rep = run(args.cases, args.photons, args.out, args.rounds)
+    max_photons = 2**44  # sss.engine.MAX_PHOTONS, without importing the engine here
+    if not 100 <= args.photons <= max_photons:
+        p.error(f"--photons = {args.photons} outside allowed range [100, {max_photons}]")
+    from .bench import _out_problem  # the same check as the engine benchmark's
+
+    why = _out_problem(args.out)
+    if why:
+        p.error(f"--out = {args.out}: {why}")
+    try:
+        rep = run(args.cases, args.photons, args.out, args.rounds)
+    except (RuntimeError, OSError) as exc:  # a run of run_sim.py failed, or the report
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     print(f"run_sim.py --help:             {rep['help_s']:.3f} s")
     print(f"run_sim.py --dry-run ({rep['n_cases']} cases): {rep['dry_run_s']:.3f} s")
     print(f"warm fixed cost of a run:      {rep['warm_fixed_cost_s']:.3f} s")

@@ -2416,8 +2416,9 @@ class Results:
         self.var_attrs: dict[str, dict[str, Any]] = {}
         self._image = _image  # the file with the journal's cases added, in memory
         source: Any = self.path if _image is None else io.BytesIO(_image)
-        wanted = None if variables is None else {*variables, "case", "case_done"}
-        with h5py.File(source, "r") as f:
+        wanted = None if variables is None else {*_variable_names(variables), "case", "case_done"}
+        with _open_results(self.path, source) as f:
+            _check_layout(f, self.path, wanted)
             self.attrs = {key: _attr(f.attrs[key]) for key in f.attrs}
             for name, ds in f.items():
                 if not isinstance(ds, h5py.Dataset) or (wanted is not None and name not in wanted):
@@ -2460,9 +2461,15 @@ class Results:
             raise ValueError(f"case {i} of {self.path} is not finished")
         return i
 
+    def _json(self, name: str, i: int) -> Any:
+        try:
+            return json.loads(self.variables[name][i])
+        except ValueError as exc:
+            raise ValueError(f"{self.path}: {name} of case {i} is not valid JSON ({exc})") from None
+
     def params(self, i: int) -> dict[str, Any]:
         """Swept parameters of case ``i``, config path -> value, exactly as committed."""
-        return json.loads(self.variables["params_json"][self._check(i)])
+        return self._json("params_json", self._check(i))
 
     def stack(self, i: int) -> Stack:
         """The :class:`sss.stack.Stack` of case ``i``."""
@@ -2541,7 +2548,7 @@ class Results:
             chunk_size=int(v["chunk_size"][i]),
             max_interactions=int(v["max_interactions"][i]),
             method=str(v["method"][i]),
-            info=json.loads(v["info"][i]),
+            info=self._json("info", i),
             **arrays,
         )
 
@@ -2559,6 +2566,104 @@ class Results:
         source: Any = self.path if self._image is None else io.BytesIO(self._image)
         with xr.open_dataset(source, engine="h5netcdf") as ds:
             return ds.load()
+
+
+def _variable_names(variables: Any) -> list[str]:
+    """The ``variables`` argument of :func:`load` as a list of names (TypeError if not)."""
+    if isinstance(variables, (str, bytes)):
+        raise TypeError(
+            f"variables = {variables!r}: give a sequence of variable names, e.g. [{variables!r}]"
+        )
+    try:
+        names = list(variables)
+    except TypeError:
+        raise TypeError(
+            f"variables = {variables!r}: give a sequence of variable names (str)"
+        ) from None
+    for name in names:
+        if not isinstance(name, str):
+            raise TypeError(f"variables: {name!r} is not a variable name (str)")
+    return names
+
+
+def _open_results(path: Path, source: Any) -> h5py.File:
+    """``source`` opened for reading; OSError naming ``path`` if it is no HDF5 file."""
+    try:
+        return h5py.File(source, "r")
+    except OSError as exc:
+        if isinstance(source, Path) and source.is_file() and not h5py.is_hdf5(source):
+            why = "not an HDF5 file (empty, cut short at its start, or another format)"
+        else:
+            why = f"a damaged or unreadable HDF5 file ({exc})"
+        raise OSError(f"cannot read {path} as an sss results file: {why}") from None
+
+
+#: dtype kinds that each storage kind of :class:`_Spec` is read with.
+_KINDS = {"f8": "f", "i8": "i", "u8": "u", "i1": "i", "str": "O"}
+
+
+def _check_layout(f: h5py.File, path: Path, wanted: set[str] | None) -> None:
+    """Raise ValueError naming ``path`` unless ``f`` has the layout of an sss results
+    file: its attributes, dimensions and (those in ``wanted``, default all) variables,
+    each with the shape its dimensions give; KeyError-free reading follows."""
+
+    def bad(why: str) -> ValueError:
+        return ValueError(f"{path} is not a readable sss results file: {why}")
+
+    for key in ("format_version", "config_toml"):
+        if key not in f.attrs:
+            raise bad(f"it has no file attribute {key!r} (not written by sss)")
+    version = str(_attr(f.attrs["format_version"]))
+    if not version.isdigit() or int(version) > int(FORMAT_VERSION):
+        raise bad(
+            f"format_version {version!r}; this sss reads versions 1 to {FORMAT_VERSION} "
+            "(a newer sss wrote it?)"
+        )
+    sizes = {}
+    for name in ("case", "theta_i", "theta_o", "phi", "order", "layer", "interface", "nv"):
+        ds = f.get(name)
+        if not isinstance(ds, h5py.Dataset) or ds.ndim != 1:
+            raise bad(f"its dimension {name!r} is missing or not one-dimensional")
+        sizes[name] = ds.shape[0]
+    expect = {f"{d}_bounds": (sizes[d], 2) for d in ("theta_o", "phi")}
+    expect["nv"] = (2,)
+    specs = variable_specs()
+    for name, ds in f.items():
+        if name in specs or name in _NOT_PER_CASE or not isinstance(ds, h5py.Dataset):
+            continue
+        spec = _nee_spec(name) or (_ledger_spec("") if name.startswith("ledger_") else None)
+        if spec is not None:
+            specs[name] = spec
+        elif wanted is None or name in wanted:  # a swept parameter, one value per case
+            if ds.shape[:1] != (sizes["case"],):
+                raise bad(f"variable {name!r} has shape {ds.shape}, not ({sizes['case']},)")
+    for name, spec in specs.items():
+        if wanted is not None and name not in wanted:
+            continue
+        ds = f.get(name)
+        if ds is None and name in _ADDED_LATER and int(version) < int(FORMAT_VERSION):
+            continue  # read as NaN
+        if not isinstance(ds, h5py.Dataset):
+            raise bad(f"variable {name!r} is missing")
+        if ds.dtype.kind != _KINDS[spec.kind]:
+            raise bad(f"variable {name!r} has dtype {ds.dtype}, not {spec.kind}")
+        expect[name] = (sizes["case"], *(sizes[d] for d in spec.dims))
+    for name, shape in expect.items():
+        ds = f.get(name)
+        if not isinstance(ds, h5py.Dataset):
+            raise bad(f"variable {name!r} is missing")
+        if ds.shape != shape:
+            raise bad(f"variable {name!r} has shape {ds.shape}, not {shape}")
+    if wanted is not None:
+        unknown = sorted(wanted - set(f))
+        if unknown:
+            raise ValueError(
+                f"variables: {', '.join(map(repr, unknown))} not in {path} (it has "
+                f"{', '.join(sorted(set(f) - _NOT_PER_CASE))})"
+            )
+    done = f["case_done"][()]
+    if not np.isin(done, (0, 1)).all():
+        raise bad("case_done holds values other than 0 and 1")
 
 
 def _attr(value: Any) -> Any:
@@ -2597,6 +2702,8 @@ def load(
     FileNotFoundError
         When neither the file nor a journal with finished cases exists.
     """
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path = {path!r}: the name of a results file (str or os.PathLike)")
     path = Path(path)
     jp = path.with_name(path.name + ".journal")
     empty_journal = False  # read, and without a finished case
@@ -2609,6 +2716,8 @@ def load(
             image = None
         if image is not None:
             return Results(path, _image=image, variables=variables)
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, f"{path} is a directory, not an sss results file")
     if not path.is_file():
         held = " (its journal holds no finished case)" if empty_journal else ""
         raise FileNotFoundError(errno.ENOENT, f"no sss results file {path}{held}")

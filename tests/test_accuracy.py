@@ -238,3 +238,38 @@ def test_single_scatter_R_error_chandrasekhar():
     assert p["R_error"] == pytest.approx(math.sqrt(np.mean(expect**2)), abs=1e-6)
     assert p["table_reference"] == "exact bin averages"
     assert 0.5 < p["table_error"] < 0.8  # the multiple-scattering share at albedo 0.9
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--max-photons", "0"], r"--max-photons = 0 outside allowed range \[1, "),
+        (["--max-photons", str(2**44 + 1)], r"--max-photons = 17592186044417 outside"),
+        (["--theta-bins", "0"], r"--theta-bins = 0 outside allowed range \[1, 1000\]"),
+        (["--theta-bins", "-1"], r"--theta-bins = -1 outside allowed range"),
+        (["--phi-bins", "0"], r"--phi-bins = 0 outside allowed range"),
+        (["--phi-bins", "100000"], r"--phi-bins = 100000 outside allowed range"),
+        (["--budget", "0"], r"--budget = 0.0 outside allowed range > 0"),
+        (["--budget", "nan"], r"--budget = nan outside allowed range > 0"),
+        (["--threads", "0"], r"--threads = 0 outside allowed range \[1, "),
+        (["--seed", "-1"], r"--seed = -1 outside allowed range \[0, "),
+        (["--out-dir", "{tmp}/file"], r"--out-dir = .*file: cannot create it"),
+    ],
+)
+def test_study_accuracy_usage_errors(tmp_path, capsys, args, message):
+    """Bad options exit 2 with one line before the study runs: 0 was taken as "default"
+    (``--max-photons 0`` ran the full ladder), NaN or negative values ended in a
+    traceback, and an --out-dir that is a file failed only after the whole study."""
+    import re
+
+    (tmp_path / "file").write_text("")
+    args = [a.format(tmp=tmp_path) for a in args]
+    cheap = ["--quick", "--scenes", "chandrasekhar", "--methods", "single-scatter"]
+    if args[0] != "--out-dir":
+        cheap += ["--out-dir", str(tmp_path / "out")]
+    with pytest.raises(SystemExit) as exc:
+        study_main(["accuracy", *cheap, *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) >= 1 and re.search(message, err[-1]), err
+    assert not (tmp_path / "out" / "accuracy_vs_time.quick.json").exists()

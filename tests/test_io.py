@@ -1136,3 +1136,98 @@ def test_load_of_a_missing_file_names_it_and_says_whether_a_journal_held_nothing
     assert path.with_name("r.h5.journal").is_file() and not path.exists()
     with pytest.raises(FileNotFoundError, match=r"r\.h5 \(its journal holds no finished case\)"):
         load(path)
+
+
+def test_load_names_a_file_that_is_not_an_sss_results_file(tmp_path):
+    """Empty, garbage, cut-short and foreign HDF5 files, a directory and a path of the
+    wrong type: a clear error naming the path, never h5py's bare message or a KeyError."""
+    good = tmp_path / "good.h5"
+    write_all(good, 1)
+    data = good.read_bytes()
+    for name, raw in (("empty", b""), ("garbage", b"not hdf5 " * 100), ("head", data[:600])):
+        path = tmp_path / f"{name}.h5"
+        path.write_bytes(raw)
+        with pytest.raises(OSError, match=rf"cannot read .*{name}\.h5 as an sss results file"):
+            load(path)
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(OSError, match=r"cut\.h5 as an sss results file: a damaged .*truncated"):
+        load(cut)
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f["case"] = np.arange(3)
+        f["case_done"] = np.ones(3, dtype=np.int8)
+    with pytest.raises(ValueError, match=r"other\.h5 is not a readable sss .*'format_version'"):
+        load(other)
+    (tmp_path / "dir.h5").mkdir()
+    with pytest.raises(IsADirectoryError, match=r"dir\.h5 is a directory"):
+        load(tmp_path / "dir.h5")
+    with pytest.raises(TypeError, match=r"path = 5: the name of a results file"):
+        load(5)
+
+
+def test_load_refuses_a_damaged_layout_naming_the_variable(tmp_path):
+    """A variable deleted, of the wrong shape or type, a newer format or done flags other
+    than 0/1 are named at load, not met later as a KeyError, an IndexError or a case read
+    from the wrong element; a format-1 file without R_direct_stderr still loads."""
+    good = tmp_path / "good.h5"
+    write_all(good, 2)
+
+    def damaged(name, edit):
+        path = tmp_path / f"{name}.h5"
+        path.write_bytes(good.read_bytes())
+        with h5py.File(path, "r+") as f:
+            edit(f)
+        return path
+
+    def flat(name):
+        def edit(f):
+            a = f[name][()]
+            del f[name]
+            f[name] = a.reshape(-1)[: max(1, a.size // 2)]
+
+        return edit
+
+    def retype(f):
+        a = f["photons"][()]
+        del f["photons"]
+        f["photons"] = np.array([str(x) for x in a], dtype=h5py.string_dtype())
+
+    cases = {
+        "brdf": (lambda f: f.__delitem__("brdf"), r"variable 'brdf' is missing"),
+        "bounds": (lambda f: f.__delitem__("phi_bounds"), r"'phi_bounds' is missing"),
+        "layer": (lambda f: f.__delitem__("layer"), r"dimension 'layer' is missing"),
+        "stderr": (lambda f: f.__delitem__("R_direct_stderr"), r"'R_direct_stderr' is missing"),
+        "shape": (flat("R_diffuse"), r"'R_diffuse' has shape \(3,\), not \(2, 3\)"),
+        "param": (flat("layers__0__mu_s"), r"'layers__0__mu_s' has shape \(1,\), not \(2,\)"),
+        "dtype": (retype, r"'photons' has dtype object, not i8"),
+        "newer": (lambda f: f.attrs.__setitem__("format_version", "99"), r"format_version '99'"),
+        "done": (lambda f: f["case_done"].__setitem__(0, 2), r"case_done holds values other"),
+    }
+    for name, (edit, message) in cases.items():
+        with pytest.raises(ValueError, match=rf"{name}\.h5 is not a readable sss .*{message}"):
+            load(damaged(name, edit))
+
+    def version_1(f):
+        f.attrs["format_version"] = "1"
+        del f["R_direct_stderr"]
+
+    old = load(damaged("v1", version_1))
+    assert np.isnan(old.case(0).R_direct_stderr).all()
+    bad_json = load(damaged("json", lambda f: f["info"].__setitem__(1, "{oops")))
+    with pytest.raises(ValueError, match=r"json\.h5: info of case 1 is not valid JSON"):
+        bad_json.case(1)
+
+
+def test_load_checks_the_variables_it_is_asked_for(tmp_path):
+    """``variables`` must be a sequence of names in the file: one string (which would be
+    read as its letters, i.e. nothing) and unknown names are refused, not ignored."""
+    path = tmp_path / "r.h5"
+    write_all(path, 1)
+    with pytest.raises(TypeError, match=r"variables = 'R_diffuse': .* e\.g\. \['R_diffuse'\]"):
+        load(path, variables="R_diffuse")
+    with pytest.raises(TypeError, match=r"variables: 3 is not a variable name"):
+        load(path, variables=["R_diffuse", 3])
+    with pytest.raises(ValueError, match=r"variables: 'R_difuse' not in .*r\.h5 \(it has R_"):
+        load(path, variables=["R_difuse"])
+    assert set(load(path, variables=["R_diffuse"]).variables) == {"R_diffuse", "case", "case_done"}

@@ -152,3 +152,33 @@ def test_bench_mcml_summary_z():
     se = math.hypot(0.001, 0.001 * math.sqrt(1000 / 3000))
     assert m["z"]["R_diffuse"] == pytest.approx(0.003 / se)
     assert m["z"]["T_total"] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--min-seconds", "inf"], r"--min-seconds = inf outside allowed range \[0, inf\)"),
+        (["--photons", str(2**44 + 1)], r"--photons = 17592186044417 outside allowed range"),
+        (["--out", "{tmp}"], r"--out = .*: is a directory"),
+        (["--out", "{tmp}/file/b.json"], r"--out = .*: cannot create its directory"),
+    ],
+)
+def test_bench_arguments_checked_before_measuring(tmp_path, capsys, args, message):
+    """Exit 2 with one line before anything is timed: --min-seconds inf repeated forever,
+    2**44 + 1 photons failed in the engine, and an --out that cannot be written failed
+    only after the whole benchmark."""
+    import re
+
+    from sss import bench_batch
+
+    (tmp_path / "file").write_text("")
+    args = [a.format(tmp=tmp_path) for a in args]
+    mains = [bench.main]
+    if args[0] != "--min-seconds":
+        mains.append(bench_batch.main)
+    for main in mains:
+        with pytest.raises(SystemExit) as exc:
+            main(args)
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert re.search(message, err), err
