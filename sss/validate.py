@@ -18,7 +18,7 @@ import sys
 import numpy as np
 
 from . import analytic
-from .engine import simulate
+from .engine import check_threads, plan_run, simulate
 from .stack import Layer, Stack
 from .stats import max_abs_z_bound
 
@@ -35,8 +35,11 @@ def _table_row(case, qty, mc, stderr, exact, source):
     sel = stderr > 0
     z = (mc[sel] - exact[sel]) / stderr[sel]
     n = int(sel.sum())
+    if n == 0:  # no bin saw a photon: nothing validated, which fails
+        return case, f"{qty}: no bin with data", None, None, math.inf, source
     bound = max_abs_z_bound(n, TABLE_ALPHA)
-    scaled = float(np.max(np.abs(z))) * Z_FAIL / bound
+    worst = float(np.max(np.abs(z)))
+    scaled = worst * Z_FAIL / bound if worst == worst else math.inf  # a NaN fails
     label = f"{qty}: chi2/dof={np.sum(z**2) / n:.2f}, {n} bins"
     return case, label, None, None, scaled, source
 
@@ -100,8 +103,10 @@ def _rows(photons: int, seed: int, threads: int | None):
         import iadpython as iad
     except ImportError:  # optional reference
         return
+    # quad_pts = 48, the most iadpython's rule takes (tests/test_engine.py): at 24 the
+    # T_diffuse of the first case is 2.2e-4 off, half a standard error of 1e6 photons
     for a, tau, g, nn in ((0.9, 0.5, 0.9, 1.5), (0.99, 1.0, 0.75, 1.5), (0.6, 10.0, 0.0, 1.33)):
-        s = iad.Sample(a=a, b=tau, g=g, n=nn, quad_pts=24)
+        s = iad.Sample(a=a, b=tau, g=g, n=nn, quad_pts=48)
         ur1, ut1, _, _ = s.rt()
         r_un, t_un = s.unscattered_rt()
         st = Stack([Layer(optical_depth=tau, albedo=a, g=g, n=nn)])
@@ -126,6 +131,11 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--photons = {args.photons} outside allowed range >= 1000")
     if args.seed < 0:
         p.error(f"--seed = {args.seed} outside allowed range >= 0")
+    try:  # the engine's own checks, before anything is printed
+        plan_run(Stack([Layer(optical_depth=1.0, albedo=0.5)]), [0.0], args.photons, args.seed)
+        check_threads(args.threads)
+    except ValueError as exc:
+        p.error(f"{exc} (--photons, --seed, --threads)")
     try:
         rows = _rows(args.photons, args.seed, args.threads)
         print(
@@ -138,12 +148,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{case:44s} {qty:52s} {'':10s} {exact:6.2f}  {src} (max|z|, scaled)")
                 continue
             z = (mc - exact) / se if se > 0 else (0.0 if mc == exact else math.inf)
-            worst = max(worst, abs(z))
+            worst = max(worst, abs(z)) if z == z else math.inf  # a NaN fails
             mcs = f"{mc:.5f} +- {se:.5f}"
             print(f"{case:44s} {qty:30s} {mcs:>21s} {exact:10.5f} {z:+6.2f}  {src}", flush=True)
-    except ValueError as exc:
+    except ValueError as exc:  # at run time: a failure, not a usage error
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return 1
     print(f"largest |z| = {worst:.2f} ({'ok' if worst < Z_FAIL else 'FAIL'}, bound {Z_FAIL})")
     return 0 if worst < Z_FAIL else 1
 
