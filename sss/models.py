@@ -403,7 +403,9 @@ def lambert(
 
 
 def _check_lobe_params(k_d: float, k_s: float, n: float, normalized: bool) -> tuple[float, ...]:
-    """Validate the (k_d, k_s, n) of the Phong-type models."""
+    """Validate the (k_d, k_s, n, normalized) of the Phong-type models."""
+    if not isinstance(normalized, (bool, np.bool_)):  # "no" would be true
+        raise ValueError(f"normalized = {normalized!r} outside allowed range: True or False")
     kd = _check_range("k_d", k_d, 0.0, 1.0)
     ks = _check_range("k_s", k_s, 0.0, _KS_MAX)
     n_ = _check_range("n", n, 0.0, np.inf, hi_open=True)

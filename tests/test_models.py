@@ -547,6 +547,8 @@ def test_registry():
 # --- validation ------------------------------------------------------------------------
 
 BAD_CALLS = [
+    ("normalized", lambda: phong(10, 10, 0, 0.1, 0.5, 20.0, normalized="no")),  # truthy
+    ("normalized", lambda: blinn_phong(10, 10, 0, 0.1, 0.5, 20.0, normalized=1)),
     ("albedo", lambda: lambert(10, 10, 0, albedo=1.2)),
     ("albedo", lambda: lambert(10, 10, 0, albedo=-0.1)),
     ("albedo", lambda: lambert(10, 10, 0, albedo=float("nan"))),
