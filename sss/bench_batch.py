@@ -246,15 +246,18 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m sss.bench_batch", description=__doc__.split("\n")[0]
     )
-    p.add_argument("--cases", type=int, default=1000, help="cases in the sweep (>= 10)")
+    p.add_argument(
+        "--cases", type=int, default=1000,
+        help="cases in the sweep: a multiple of 10 (albedos x 10 g values), >= 10",
+    )  # fmt: skip
     p.add_argument("--photons", type=int, default=10_000, help="photons per case (>= 100)")
     p.add_argument("--rounds", type=int, default=3, help="rounds; best of them (>= 1)")
     p.add_argument("--out", type=Path, default=Path("results/bench_batch.json"), help="JSON output")
     args = p.parse_args(argv)
     if args.rounds < 1:
         p.error(f"--rounds = {args.rounds} outside allowed range >= 1")
-    if args.cases < 10:
-        p.error(f"--cases = {args.cases} outside allowed range >= 10")
+    if args.cases < 10 or args.cases % 10:
+        p.error(f"--cases = {args.cases} outside allowed range: a multiple of 10, >= 10")
     max_photons = 2**44  # sss.engine.MAX_PHOTONS, without importing the engine here
     if not 100 <= args.photons <= max_photons:
         p.error(f"--photons = {args.photons} outside allowed range [100, {max_photons}]")

@@ -182,3 +182,14 @@ def test_bench_arguments_checked_before_measuring(tmp_path, capsys, args, messag
         assert exc.value.code == 2
         err = capsys.readouterr().err.strip().splitlines()[-1]
         assert re.search(message, err), err
+
+
+@pytest.mark.parametrize("cases", ["15", "5"])
+def test_bench_batch_cases_must_fill_its_grid(cases, capsys):
+    """The sweep is albedos x 10 g values: --cases 15 ran 10 cases, silently."""
+    from sss import bench_batch
+
+    with pytest.raises(SystemExit) as exc:
+        bench_batch.main(["--cases", cases])
+    assert exc.value.code == 2
+    assert "multiple of 10" in capsys.readouterr().err
