@@ -136,6 +136,7 @@ from .analytic import (
 )
 from .config import load_config
 from .diffusion import ModelRangeError, dipole_brdf, dipole_reflectance, dipole_slab, validity
+from .diskspace import output_problem
 from .jsonvalue import jsonable
 from .stack import Layer, Stack
 
@@ -1582,12 +1583,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(f"--{exc}")
     out_dir = pathlib.Path(args.out_dir)
-    try:  # before the study runs, not after
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        parser.error(f"--out-dir = {args.out_dir}: cannot create it ({exc.strerror})")
-    if not os.access(out_dir, os.W_OK | os.X_OK):
-        parser.error(f"--out-dir = {args.out_dir}: not writable")
+    stem = "accuracy_vs_time.quick" if args.quick else "accuracy_vs_time"
+    why = output_problem(out_dir / f"{stem}.json")  # before the study runs, not after
+    if why:
+        parser.error(f"--out-dir = {args.out_dir}: {why}")
     top = (
         args.max_photons
         if args.max_photons is not None
@@ -1607,7 +1606,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         seed=args.seed, threads=args.threads,
     )  # fmt: skip
     data["meta"]["quick"] = bool(args.quick)
-    stem = "accuracy_vs_time.quick" if args.quick else "accuracy_vs_time"
     try:
         js = save_study(data, out_dir / f"{stem}.json")
         png = plot_study(data, out_dir / f"{stem}.png")

@@ -54,6 +54,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
+from .diskspace import output_problem
 from .engine import MAX_PHOTONS, simulate
 from .kernel import CHUNK_SIZE, floor_kernel
 from .mcml import run_mcml
@@ -289,19 +290,6 @@ def run(
     return report
 
 
-def _out_problem(out: Path) -> str | None:
-    """Why the JSON report cannot be written to ``out`` (checked before measuring), or None."""
-    if out.is_dir():
-        return "is a directory"
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        return f"cannot create its directory ({exc.strerror})"
-    if not os.access(out.parent, os.W_OK | os.X_OK):
-        return "its directory is not writable"
-    return None
-
-
 def main(argv: list[str] | None = None) -> int:
     """Command-line entry: print the table and save ``results/bench.json``."""
     p = argparse.ArgumentParser(prog="python -m sss.bench", description=__doc__.split("\n")[0])
@@ -329,7 +317,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--repeats = {args.repeats} outside allowed range >= 1")
     if not 0.0 <= args.min_seconds < math.inf:
         p.error(f"--min-seconds = {args.min_seconds} outside allowed range [0, inf)")
-    why = _out_problem(args.out)
+    why = output_problem(args.out)
     if why:
         p.error(f"--out = {args.out}: {why}")
     if args.mcml is not None and not (args.mcml.is_file() and os.access(args.mcml, os.X_OK)):

@@ -258,12 +258,12 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--rounds = {args.rounds} outside allowed range >= 1")
     if args.cases < 10 or args.cases % 10:
         p.error(f"--cases = {args.cases} outside allowed range: a multiple of 10, >= 10")
-    max_photons = 2**44  # sss.engine.MAX_PHOTONS, without importing the engine here
-    if not 100 <= args.photons <= max_photons:
-        p.error(f"--photons = {args.photons} outside allowed range [100, {max_photons}]")
-    from .bench import _out_problem  # the same check as the engine benchmark's
+    from .diskspace import output_problem
+    from .engine import MAX_PHOTONS
 
-    why = _out_problem(args.out)
+    if not 100 <= args.photons <= MAX_PHOTONS:
+        p.error(f"--photons = {args.photons} outside allowed range [100, {MAX_PHOTONS}]")
+    why = output_problem(args.out)
     if why:
         p.error(f"--out = {args.out}: {why}")
     try:

@@ -9,13 +9,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import decimal
-import errno
 import json
 import os
 import re
 import signal
 import sys
-import tempfile
 import threading
 import time
 import warnings
@@ -737,29 +735,6 @@ def _kept(out: Path) -> str | None:
     return None
 
 
-def _probe_directory(out: Path) -> None:
-    """Make a file in the directory of ``out`` and drop it; OSError where this user cannot.
-
-    An unnamed file (Linux ``O_TMPFILE``) where the file system has them: it vanishes with
-    its descriptor, so a kill at any moment leaves nothing behind. Elsewhere a named one,
-    ``.<name>.XXXX.probe``, removed at once (a kill between the two leaves it).
-    """
-    flag = getattr(os, "O_TMPFILE", 0)
-    if flag:
-        try:
-            fd = os.open(out.parent, flag | os.O_WRONLY, 0o600)
-        except OSError as exc:
-            # the file system has no unnamed files (or the kernel predates them)
-            if exc.errno not in (errno.EOPNOTSUPP, errno.EISDIR, errno.EINVAL):
-                raise
-        else:
-            os.close(fd)
-            return
-    fd, probe = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".probe", dir=out.parent)
-    os.close(fd)
-    os.unlink(probe)
-
-
 def _option_problem(args) -> str | None:
     """Options that contradict each other (a usage error, also for ``--dry-run``), or
     None: ``--scheduler-timeout`` without a tcp:// scheduler has no effect."""
@@ -814,8 +789,10 @@ def _run_problem(args, plan, out: Path) -> str | None:
             f"cannot create the directory {str(out.parent)!r} ({exc.strerror or exc})",
             "a path whose directories exist or can be created",
         )
+    from .diskspace import probe_directory
+
     try:  # and that a file can be made there (the journal comes first)
-        _probe_directory(out)
+        probe_directory(out)
     except OSError as exc:
         return problem(
             "output.path",

@@ -25,7 +25,9 @@ import shutil
 import sys
 from pathlib import Path
 
-__all__ = ["SPACE_MARGIN", "ensure_free", "reserve", "release"]
+__all__ = [
+    "SPACE_MARGIN", "ensure_free", "reserve", "release", "probe_directory", "output_problem",
+]  # fmt: skip
 
 #: Bytes kept free (and reserved) beyond what a write needs by the data it stores: HDF5
 #: metadata, attributes and chunk-index nodes.
@@ -138,3 +140,63 @@ def release(path: str | os.PathLike) -> None:
         os.truncate(path, os.path.getsize(path))
     except OSError:
         pass
+
+
+def probe_directory(out: str | os.PathLike) -> None:
+    """Make a file in the directory of ``out`` and drop it; OSError where this user cannot.
+
+    An unnamed file (Linux ``O_TMPFILE``) where the file system has them: it vanishes with
+    its descriptor, so a kill at any moment leaves nothing behind. Elsewhere a named one,
+    ``.<name>.XXXX.probe``, removed at once (a kill between the two leaves it).
+
+    Parameters
+    ----------
+    out : str or os.PathLike
+        The file to be written (it is not made).
+    """
+    out = Path(out)
+    flag = getattr(os, "O_TMPFILE", 0)
+    if flag:
+        try:
+            fd = os.open(out.parent, flag | os.O_WRONLY, 0o600)
+        except OSError as exc:
+            # the file system has no unnamed files (or the kernel predates them)
+            if exc.errno not in (errno.EOPNOTSUPP, errno.EISDIR, errno.EINVAL):
+                raise
+        else:
+            os.close(fd)
+            return
+    import tempfile  # only here: its import costs some milliseconds
+
+    fd, probe = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".probe", dir=out.parent)
+    os.close(fd)
+    os.unlink(probe)
+
+
+def output_problem(out: str | os.PathLike) -> str | None:
+    """Why a file cannot be written at ``out``, checked before the work that makes it.
+
+    Parameters
+    ----------
+    out : str or os.PathLike
+        The file to be written.
+
+    Returns
+    -------
+    str or None
+        ``"is a directory"``, ``"cannot create its directory ..."`` (its directories are
+        made where missing, as the writer would) or ``"cannot write in its directory ..."``
+        (:func:`probe_directory`), with the reason; None when the file can be written.
+    """
+    out = Path(out)
+    if out.is_dir():
+        return "is a directory"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return f"cannot create its directory {str(out.parent)!r} ({exc.strerror or exc})"
+    try:
+        probe_directory(out)
+    except OSError as exc:
+        return f"cannot write in its directory {str(out.parent)!r} ({exc.strerror or exc})"
+    return None

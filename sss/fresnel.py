@@ -40,7 +40,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from .stack import _real_array, _real_in
+from .stack import _numbers, _real_array, _real_in
 
 __all__ = [
     "fresnel_sp",
@@ -478,11 +478,8 @@ def _complex_index(value) -> NDArray[np.complex128]:
     ``k`` in [0, inf); ValueError naming the first one outside, or a value that is not
     (an array of) numbers."""
     allowed = "n in (0, inf), k in [0, inf)"
-    try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError):  # ragged nesting
-        arr = np.asarray(None)
-    if arr.dtype.kind not in "iufc":
+    arr = _numbers(value, "iufc")
+    if arr is None:
         raise ValueError(
             f"complex index n2 = n + i k must be a number or an array of numbers with "
             f"{allowed}, got {value!r}"

@@ -83,16 +83,24 @@ def _real_in(name: str, value, allowed: str, inside: Callable[[float], bool]) ->
     return x
 
 
+def _numbers(value, kinds: str) -> np.ndarray | None:
+    """``value`` as an array if it is a number or an array of numbers of the numpy dtype
+    ``kinds`` (e.g. ``"iuf"``: not bools, strings or objects); None otherwise (ragged
+    nesting included)."""
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):  # ragged nesting
+        return None
+    return arr if arr.dtype.kind in kinds else None
+
+
 def _real_array(name: str, value, allowed: str, inside: Callable) -> np.ndarray:
     """``value`` as a C-contiguous float64 array: array_like of real numbers (an integer
     or float dtype; not bools, strings, complex or objects), ``inside`` (elementwise, False
     for NaN) true everywhere; ValueError naming ``name``, the ``allowed`` range and the
     first value outside it otherwise."""
-    try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError):  # ragged nesting
-        arr = np.asarray(None)
-    if arr.dtype.kind not in "iuf":
+    arr = _numbers(value, "iuf")
+    if arr is None:
         raise ValueError(
             f"{name} must be an array of numbers in allowed range {allowed}, got {value!r}"
         )
