@@ -1379,9 +1379,10 @@ def single_scatter_brdf_table(
     for a thin layer not denser than ``n_above``, into pieces graded toward where the
     viewer's cosine in it vanishes (:func:`_thin_breakpoints`). The result is
     :func:`bin_average` of :func:`single_scatter_brdf` with these breakpoints (same nodes
-    and weights), evaluated by a numba kernel that computes the
+    and weights; to rounding), evaluated by a numba kernel that computes the
     light's internal directions once, the viewer's once per ``theta_o`` node and only the
-    phase function per ``(theta_o, phi)`` node.
+    phase function per ``(theta_o, phi)`` node, one layer at a time with unit albedo
+    (the table is the albedo-weighted sum of the layers' tables).
 
     Parameters
     ----------
@@ -1475,7 +1476,10 @@ def single_scatter_tables(
     """:func:`single_scatter_brdf_table` and :func:`single_scatter_btdf_table` of many
     stacks at once (the cases of a sweep), computed in parallel on numba threads.
 
-    The numbers are those of the two single-stack functions (the same code).
+    The numbers are those of the two single-stack functions (the same code). The tables
+    are linear in each layer's albedo, so stacks that differ only in their albedos (an
+    albedo sweep) share one integration per layer, with unit albedo, and each table is
+    the albedo-weighted sum of those (equal, to rounding, to integrating each stack).
 
     Parameters
     ----------
@@ -1560,32 +1564,69 @@ def _tables(
     tau, alb, g, n = (np.stack([a[k] for a in arrays]) for k in range(4))
     ti, t_edges, p_edges, n_quad = _check_table_args(theta_i, theta_o_edges, phi_edges, n_quad)
     cos_i, sin_i = _outside_cos_sin(ti)
+    n_layers = tau.shape[1]
+    # The tables are linear in each layer's albedo: it enters layer k's terms as a factor
+    # (:func:`_brdf_layers`, :func:`_btdf_layers`) and nothing else. So each distinct
+    # (indices, depths, asymmetries) is integrated once per layer, with unit albedo in that
+    # layer and 0 in the others ("units": the cases of an albedo sweep share them), and
+    # case c's table is sum_k alb[c, k] * unit_k. Layers of albedo 0 in every case of a
+    # kind need no unit.
+    kinds: dict[tuple, int] = {}
+    kind_of = np.empty(len(stacks), dtype=np.int64)
+    kind_layers: list[tuple] = []
+    for c in range(len(stacks)):
+        layers = (tuple(n[c].tolist()), tuple(tau[c].tolist()), tuple(g[c].tolist()))
+        if layers not in kinds:
+            kinds[layers] = len(kind_layers)
+            kind_layers.append(layers)
+        kind_of[c] = kinds[layers]
+    lit = np.zeros((len(kind_layers), n_layers), dtype=bool)  # some case has albedo > 0
+    np.logical_or.at(lit, kind_of, alb > 0.0)
+    unit_of = np.full((len(kind_layers), n_layers), -1, dtype=np.int64)
+    u_tau, u_g, u_n, u_kind = [], [], [], []
+    for u, k in zip(*np.nonzero(lit), strict=True):
+        unit_of[u, k] = len(u_kind)
+        c = int(np.argmax(kind_of == u))  # a case of this kind
+        u_tau.append(tau[c])
+        u_g.append(g[c])
+        u_n.append(n[c])
+        u_kind.append(u)
     out = np.zeros((len(stacks), 2, ti.size, t_edges.size - 1, p_edges.size - 1))
-    # the (case, angle, side) tables that share a quadrature rule (the same critical
+    if not u_kind:
+        return out
+    u_alb = np.zeros((len(u_kind), n_layers))
+    for u, k in zip(*np.nonzero(unit_of >= 0), strict=True):
+        u_alb[unit_of[u, k], k] = 1.0
+    u_tau, u_g, u_n = np.array(u_tau), np.array(u_g), np.array(u_n)
+    units = np.zeros((len(u_kind), *out.shape[1:]))
+    # the (unit, angle, side) tables that share a quadrature rule (the same critical
     # angles and exit pieces, and the same peak and grazing pieces if any) run together
     groups: dict[tuple, list[tuple[int, int, int]]] = {}
     grid = (tuple(cos_i.tolist()), tuple(sin_i.tolist()), tuple(t_edges.tolist()),
             tuple(p_edges.tolist()))  # fmt: skip
-    rules: dict[tuple, tuple[tuple, ...]] = {}  # the cases of a sweep mostly share them
-    for c, stack in enumerate(stacks):
-        layers = (tuple(n[c].tolist()), tuple(tau[c].tolist()), tuple(g[c].tolist()))
+    rules: dict[tuple, tuple[tuple, ...]] = {}
+    for v, u in enumerate(u_kind):
         for side in sides:
-            if side == 0 and stack.semi_infinite:
+            if side == 0 and math.isinf(u_tau[v, n_layers - 1]):  # no BTDF below
                 continue
-            if (side, layers) not in rules:
-                rules[(side, layers)] = _rule_keys(side == 1, *layers, *grid)
-            for t, key in enumerate(rules[(side, layers)]):
-                groups.setdefault(key, []).append((c, t, side))
+            if (side, u) not in rules:
+                rules[(side, u)] = _rule_keys(side == 1, *kind_layers[u], *grid)
+            for t, key in enumerate(rules[(side, u)]):
+                groups.setdefault(key, []).append((v, t, side))
     for (bps, phi_bps), tasks_list in groups.items():
         rule = _rule_of(t_edges, p_edges, n_quad, bps, phi_bps)
         tasks = np.array(tasks_list)
         _tables_many(
             tasks[:, 0], tasks[:, 1], tasks[:, 2], cos_i, sin_i, rule.cos_theta,
             rule.sin_theta, rule.w_theta, rule.bin_theta, rule.cos_phi, rule.w_phi,
-            rule.bin_phi, rule.w_phi_bin, tau, alb, g, n, out,
+            rule.bin_phi, rule.w_phi_bin, u_tau, u_alb, u_g, u_n, units,
         )  # fmt: skip
-        for c, t, side in tasks_list:
-            out[c, side, t] /= rule.norm
+        for v, t, side in tasks_list:
+            units[v, side, t] /= rule.norm
+    for k in range(n_layers):
+        v = unit_of[kind_of, k]
+        has = v >= 0
+        out[has] += alb[has, k, None, None, None, None] * units[v[has]]
     return out
 
 

@@ -1262,6 +1262,58 @@ def test_single_scatter_tables_of_many_stacks_equal_the_single_stack_tables():
     assert not btdf[2].any()
 
 
+def test_single_scatter_tables_integrate_each_kind_of_stack_once_per_layer(monkeypatch):
+    """The tables are linear in each layer's albedo: the cases of a sweep that differ only
+    in albedos share one integration per layer (with unit albedo), and each case's table
+    is the albedo-weighted sum of them. The numbers are those of the single-stack tables
+    and of the point functions' bin averages (to rounding); a layer of albedo 0 in every
+    case needs no integration, and finite and semi-infinite stacks may share a call."""
+
+    def two(a_top, a_bottom, tau_bottom=1.5):
+        return Stack(
+            [
+                Layer(optical_depth=0.4, albedo=a_top, g=0.3, n=1.3),
+                Layer(optical_depth=tau_bottom, albedo=a_bottom, g=-0.2, n=1.5),
+            ],
+        )  # n = 1 outside: no critical angles, so plain bin averages use the same rule
+
+    stacks = [two(0.0, 0.7), two(0.9, 0.7), two(0.2, 0.0), two(0.5, 0.95),
+              two(0.0, 0.3, math.inf), two(0.0, 0.6, math.inf)]  # fmt: skip
+    t_edges = np.linspace(0.0, 90.0, 7)
+    p_edges = np.linspace(0.0, 180.0, 5)
+    theta_i = [0.0, 50.0]
+    calls = []
+    kernel = an._tables_many
+
+    def counting(task_case, *args):
+        calls.append(task_case.size)
+        return kernel(task_case, *args)
+
+    monkeypatch.setattr(an, "_tables_many", counting)
+    brdf, btdf = an.single_scatter_tables(stacks, theta_i, t_edges, p_edges, n_quad=6)
+    # units: finite kind, both layers (top, bottom); semi-infinite kind, bottom only;
+    # 2 angles; BRDF for all 3 units, BTDF for the 2 finite ones
+    assert sum(calls) == (3 + 2) * 2
+    monkeypatch.setattr(an, "_tables_many", kernel)
+    for c, stack in enumerate(stacks):
+        assert np.array_equal(
+            brdf[c], an.single_scatter_brdf_table(stack, theta_i, t_edges, p_edges, n_quad=6)
+        )
+        assert np.array_equal(
+            btdf[c], an.single_scatter_btdf_table(stack, theta_i, t_edges, p_edges, n_quad=6)
+        )
+        for table, point in ((brdf, an.single_scatter_brdf), (btdf, an.single_scatter_btdf)):
+            want = an.bin_average(
+                lambda ti, to, ph, s=stack, f=point: f(s, ti, to, ph),
+                theta_i, t_edges, p_edges, n_quad=6, breakpoints=[],
+            )  # fmt: skip
+            if math.isinf(stack.layers[-1].optical_depth) and point is an.single_scatter_btdf:
+                assert not table[c].any()
+            else:
+                np.testing.assert_allclose(table[c], want, rtol=1e-13, atol=1e-16)
+    assert brdf[2].any() and brdf[4].any()
+
+
 def test_single_scatter_tables_invalid_arguments():
     one = Stack([Layer(optical_depth=1.0, albedo=0.9, g=0.5, n=1.4)])
     two = Stack([Layer(optical_depth=1.0, albedo=0.9, g=0.5, n=1.4)] * 2)
