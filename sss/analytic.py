@@ -1558,10 +1558,15 @@ def _tables(
         raise ValueError("stacks must hold at least one Stack")
     for k, stack in enumerate(stacks):
         check_stack(stack, f"stacks[{k}]")
-    arrays = [s.arrays() for s in stacks]
-    if len({a[0].size for a in arrays}) != 1:
+    if len({len(s.layers) for s in stacks}) != 1:
         raise ValueError("stacks must all have the same number of layers")
-    tau, alb, g, n = (np.stack([a[k] for a in arrays]) for k in range(4))
+    # the arrays of Stack.arrays, one row per stack
+    tau, alb, g = (
+        np.array([[getattr(lay, key) for lay in s.layers] for s in stacks], dtype=np.float64)
+        for key in ("optical_depth", "albedo", "g")
+    )
+    n = np.array([[s.n_above, *(lay.n for lay in s.layers), s.n_below] for s in stacks],
+                 dtype=np.float64)  # fmt: skip
     ti, t_edges, p_edges, n_quad = _check_table_args(theta_i, theta_o_edges, phi_edges, n_quad)
     cos_i, sin_i = _outside_cos_sin(ti)
     n_layers = tau.shape[1]
@@ -1571,47 +1576,40 @@ def _tables(
     # layer and 0 in the others ("units": the cases of an albedo sweep share them), and
     # case c's table is sum_k alb[c, k] * unit_k. Layers of albedo 0 in every case of a
     # kind need no unit.
-    kinds: dict[tuple, int] = {}
-    kind_of = np.empty(len(stacks), dtype=np.int64)
-    kind_layers: list[tuple] = []
-    for c in range(len(stacks)):
-        layers = (tuple(n[c].tolist()), tuple(tau[c].tolist()), tuple(g[c].tolist()))
-        if layers not in kinds:
-            kinds[layers] = len(kind_layers)
-            kind_layers.append(layers)
-        kind_of[c] = kinds[layers]
-    lit = np.zeros((len(kind_layers), n_layers), dtype=bool)  # some case has albedo > 0
+    # kinds: the distinct rows of (indices, depths, asymmetries), in order of first use
+    rows = np.concatenate([n, tau, g], axis=1)
+    _, first, kind_of = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)  # kind numbers in order of first use
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    kind_of = rank[kind_of.ravel()]
+    first = first[order]  # a case of each kind
+    kind_layers = [
+        (tuple(n[c].tolist()), tuple(tau[c].tolist()), tuple(g[c].tolist())) for c in first
+    ]
+    lit = np.zeros((first.size, n_layers), dtype=bool)  # some case has albedo > 0
     np.logical_or.at(lit, kind_of, alb > 0.0)
-    unit_of = np.full((len(kind_layers), n_layers), -1, dtype=np.int64)
-    u_tau, u_g, u_n, u_kind = [], [], [], []
-    for u, k in zip(*np.nonzero(lit), strict=True):
-        unit_of[u, k] = len(u_kind)
-        c = int(np.argmax(kind_of == u))  # a case of this kind
-        u_tau.append(tau[c])
-        u_g.append(g[c])
-        u_n.append(n[c])
-        u_kind.append(u)
+    unit_of = np.full((first.size, n_layers), -1, dtype=np.int64)
+    kind_u, layer_u = np.nonzero(lit)
+    unit_of[kind_u, layer_u] = np.arange(kind_u.size)
+    u_kind = kind_u.tolist()
+    u_tau, u_g, u_n = tau[first[kind_u]], g[first[kind_u]], n[first[kind_u]]
     out = np.zeros((len(stacks), 2, ti.size, t_edges.size - 1, p_edges.size - 1))
     if not u_kind:
         return out
     u_alb = np.zeros((len(u_kind), n_layers))
-    for u, k in zip(*np.nonzero(unit_of >= 0), strict=True):
-        u_alb[unit_of[u, k], k] = 1.0
-    u_tau, u_g, u_n = np.array(u_tau), np.array(u_g), np.array(u_n)
+    u_alb[np.arange(len(u_kind)), layer_u] = 1.0
     units = np.zeros((len(u_kind), *out.shape[1:]))
     # the (unit, angle, side) tables that share a quadrature rule (the same critical
     # angles and exit pieces, and the same peak and grazing pieces if any) run together
     groups: dict[tuple, list[tuple[int, int, int]]] = {}
     grid = (tuple(cos_i.tolist()), tuple(sin_i.tolist()), tuple(t_edges.tolist()),
             tuple(p_edges.tolist()))  # fmt: skip
-    rules: dict[tuple, tuple[tuple, ...]] = {}
     for v, u in enumerate(u_kind):
         for side in sides:
             if side == 0 and math.isinf(u_tau[v, n_layers - 1]):  # no BTDF below
                 continue
-            if (side, u) not in rules:
-                rules[(side, u)] = _rule_keys(side == 1, *kind_layers[u], *grid)
-            for t, key in enumerate(rules[(side, u)]):
+            for t, key in enumerate(_rule_keys(side == 1, *kind_layers[u], *grid)):
                 groups.setdefault(key, []).append((v, t, side))
     for (bps, phi_bps), tasks_list in groups.items():
         rule = _rule_of(t_edges, p_edges, n_quad, bps, phi_bps)
@@ -1626,7 +1624,10 @@ def _tables(
     for k in range(n_layers):
         v = unit_of[kind_of, k]
         has = v >= 0
-        out[has] += alb[has, k, None, None, None, None] * units[v[has]]
+        if has.all():
+            out += alb[:, k, None, None, None, None] * units[v]
+        else:
+            out[has] += alb[has, k, None, None, None, None] * units[v[has]]
     return out
 
 
