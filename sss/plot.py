@@ -140,6 +140,21 @@ def _use_log(values: Sequence[NDArray[np.float64]]) -> tuple[bool, tuple[float, 
     return True, (lo / margin, hi * margin)
 
 
+_SUPERSCRIPTS = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def _decade_label(y: float, _pos: int | None = None) -> str:
+    """Tick label of a log axis at a power of ten, ``10`` with a superscript exponent
+    (plain text: the default labels go through matplotlib's mathtext, whose parser costs
+    about 0.1 s to build in every process); no label elsewhere."""
+    if not (y > 0.0 and math.isfinite(y)):
+        return ""
+    k = round(math.log10(y))
+    if not math.isclose(y, 10.0**k, rel_tol=1e-9):
+        return ""
+    return "10" + str(k).translate(_SUPERSCRIPTS)
+
+
 def _yerr(
     y: NDArray[np.float64], err: NDArray[np.float64], floor: float | None
 ) -> NDArray[np.float64]:
@@ -161,6 +176,7 @@ def _plot_table(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
+    from matplotlib.ticker import FuncFormatter, NullFormatter
 
     mc = np.asarray(getattr(result, kind), dtype=np.float64)
     mc_err = np.asarray(getattr(result, f"{kind}_stderr"), dtype=np.float64)
@@ -210,7 +226,7 @@ def _plot_table(
     main, bottom = fig.subfigures(2, 1, height_ratios=[height - strip, strip])
     axes = main.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False).ravel()
 
-    symbol = "f_r" if kind == "brdf" else "f_t"
+    symbol = "fᵣ" if kind == "brdf" else "fₜ"
     side_neg = "light side" if kind == "brdf" else "backward side"
     side_pos = "mirror side" if kind == "brdf" else "forward side"
     marks = "retro / mirror" if kind == "brdf" else "backward / forward"
@@ -252,28 +268,30 @@ def _plot_table(
         if ana_cut is not None:
             ok = np.isfinite(ana_cut[t])
             ax.plot(angle[ok], ana_cut[t][ok], "-", color=_COLOR_ANALYTIC, lw=1.1, zorder=4)
-        ax.set_title(rf"$\theta_i$ = {theta_i[t]:g}$\degree$", fontsize=10)
+        ax.set_title(f"θᵢ = {theta_i[t]:g}°", fontsize=10)
         ax.set_xlim(-90.0, 90.0)
         ax.set_xticks([-90, -60, -30, 0, 30, 60, 90])
         ax.grid(True, color="0.92", lw=0.6)
         ax.tick_params(labelsize=8, labelbottom=True)
         if log:
             ax.set_yscale("log")
+            ax.yaxis.set_major_formatter(FuncFormatter(_decade_label))
+            ax.yaxis.set_minor_formatter(NullFormatter())
         ax.set_ylim(*ylim)
         if t % ncols == 0:
-            ax.set_ylabel(rf"${symbol}$ [1/sr]")
+            ax.set_ylabel(f"{symbol} [1/sr]")
 
     sides = (
-        f"negative: {side_neg}, $\\phi$ = 0, bin {_bin_label(edges_p, light)}",
-        f"positive: {side_pos}, $\\phi$ = 180, bin {_bin_label(edges_p, mirror)}",
+        f"negative: {side_neg}, φ = 0, bin {_bin_label(edges_p, light)}",
+        f"positive: {side_pos}, φ = 180, bin {_bin_label(edges_p, mirror)}",
     )
     if light == mirror:  # a single azimuth bin: both sides show the same azimuthal average
         sides = (f"one azimuth bin {_bin_label(edges_p, light)}", "both sides show its average")
     if ncols == 1:
-        xlabel = "\n".join((r"viewing angle $\theta_o$ [deg]",) + sides)
+        xlabel = "\n".join(("viewing angle θₒ [deg]",) + sides)
     else:
         sep = "\n" if wrap_label else " "
-        xlabel = rf"viewing angle $\theta_o$ [deg]{sep}({sides[0]}; {sides[1]})"
+        xlabel = f"viewing angle θₒ [deg]{sep}({sides[0]}; {sides[1]})"
     main.supxlabel(xlabel, fontsize=9)
     text = title if title is not None else _default_title(result)
     chars = max(int(width * 11), 20)  # about 11 characters per inch at 10 pt
@@ -284,7 +302,7 @@ def _plot_table(
         handles.append(
             Line2D([], [], color=_COLOR_ANALYTIC, lw=1.1, label="analytic single scattering")
         )
-    mark = r"$\pm\theta_i$" if kind == "brdf" else r"$\pm\theta_t$, unscattered beam"
+    mark = "±θᵢ" if kind == "brdf" else "±θₜ, unscattered beam"
     handles.append(Line2D([], [], color="0.6", lw=0.8, ls=":", label=f"{mark} ({marks})"))
     bottom.legend(handles=handles, loc="center", ncols=legend_cols, fontsize=8, frameon=False)
 

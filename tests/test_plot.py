@@ -138,9 +138,9 @@ def test_summary_table_lists_every_angle_and_total(slab):
         assert abs(float(row[-1])) < 1e-10  # ledger closure
 
 
-def _dotted_marks(monkeypatch, draw):
-    """The x positions of the dotted vertical marks of each panel of the figure ``draw``
-    saves (the figure is caught at ``savefig``)."""
+def _saved_figures(monkeypatch) -> list:
+    """The list that every figure saved from now on is appended to (caught at
+    ``savefig``)."""
     from matplotlib.figure import Figure
 
     saved = []
@@ -151,6 +151,13 @@ def _dotted_marks(monkeypatch, draw):
         return real(fig, *args, **kwargs)
 
     monkeypatch.setattr(Figure, "savefig", catch)
+    return saved
+
+
+def _dotted_marks(monkeypatch, draw):
+    """The x positions of the dotted vertical marks of each panel of the figure ``draw``
+    saves."""
+    saved = _saved_figures(monkeypatch)
     draw()
     (fig,) = saved
     axes = [ax for sub in fig.subfigs[:1] for ax in sub.axes]
@@ -183,3 +190,35 @@ def test_btdf_marks_the_refracted_direction_of_the_unscattered_beam(monkeypatch,
     theta_t = math.degrees(math.asin(1.4 * math.sin(math.radians(20.0))))
     np.testing.assert_allclose(marks[0], [-theta_t, theta_t], rtol=1e-12)
     assert marks[1] == []
+
+
+def test_figures_need_no_mathtext(monkeypatch, slab, tmp_path):
+    """The figures' labels are plain text (Greek letters, sub- and superscripts as
+    Unicode characters; log-axis ticks as 10 with a superscript exponent): matplotlib's
+    mathtext parser, about 0.1 s to build in each process, is a fixed cost of every run
+    of ``run_sim.py``. Checked on a linear and on a log axis."""
+    import matplotlib.mathtext
+
+    import sss.plot
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("mathtext used")
+
+    monkeypatch.setattr(matplotlib.mathtext.MathTextParser, "parse", refuse)
+    saved = _saved_figures(monkeypatch)
+    single = analytic.single_scatter_brdf_table(
+        slab.stack, slab.theta_i, slab.theta_o_edges, slab.phi_edges
+    )
+    read_png(plot_brdf(slab, tmp_path / "linear.png", analytic_single=single))
+    read_png(plot_btdf(slab, tmp_path / "btdf.png"))
+    monkeypatch.setattr(sss.plot, "LOG_DECADES", 0.5)  # a log axis for this table
+    read_png(plot_brdf(slab, tmp_path / "log.png", analytic_single=single))
+    scales = [fig.subfigs[0].axes[0].get_yscale() for fig in saved]
+    assert scales[-1] == "log" and "linear" in scales
+    labels = [t.get_text() for t in saved[-1].subfigs[0].axes[0].get_yticklabels()]
+    assert any(label.startswith("10") and len(label) > 2 for label in labels)
+    from sss.plot import _decade_label
+
+    assert [_decade_label(y) for y in (1e-3, 1.0, 100.0, 2e-3, 0.0, math.nan)] == [
+        "10⁻³", "10⁰", "10²", "", "", ""
+    ]  # fmt: skip
