@@ -1102,8 +1102,13 @@ def _mean_stderr(total: np.ndarray, total_sq: np.ndarray, n: int) -> tuple[np.nd
     mean = total / n
     if n < 2:
         return mean, np.zeros_like(mean)
-    var = (total_sq / n - mean * mean) * (n / (n - 1.0))
-    return mean, np.sqrt(np.maximum(var, 0.0) / n)
+    # var = (total_sq / n - mean^2) n / (n - 1), se = sqrt(max(var, 0) / n), in place
+    se = total_sq / n
+    se -= mean * mean
+    se *= n / (n - 1.0)
+    np.maximum(se, 0.0, out=se)
+    se /= n
+    return mean, np.sqrt(se, out=se)
 
 
 @functools.lru_cache(maxsize=32)
@@ -1131,8 +1136,7 @@ def _assemble(
     errs /= omega[..., None]
     brdf, btdf, rs, ts = (means[..., k] for k in range(4))
     brdf_se, btdf_se, rs_se, ts_se = (errs[..., k] for k in range(4))
-    brdf_order = np.moveaxis(order[:, :, 0], 2, 1) / N / omega
-    btdf_order = np.moveaxis(order[:, :, 1], 2, 1) / N / omega
+    brdf_order, btdf_order = _per_order(order, N, omega)
 
     def scalar(i):
         return _mean_stderr(scal[..., i], scal[..., i + 1], N)
@@ -1218,6 +1222,15 @@ def _nee_fields(nee_tab, nee_order, N) -> dict:
         mean, se = _mean_stderr(nee_tab[:, :, i], nee_tab[:, :, i + 1], N)
         out[name] = mean
         out[name + "_stderr"] = se
-    out["brdf_nee_order"] = np.moveaxis(nee_order[:, :, 0], 2, 1) / N
-    out["btdf_nee_order"] = np.moveaxis(nee_order[:, :, 1], 2, 1) / N
+    out["brdf_nee_order"], out["btdf_nee_order"] = _per_order(nee_order, N)
     return out
+
+
+def _per_order(order: np.ndarray, n: int, omega: np.ndarray | None = None) -> tuple:
+    """The BRDF and BTDF by scattering order, ``(C, K, T, O, P)`` views, from stacked
+    order tallies ``(C, T, 2, K, O, P)``: ``order / n`` (per photon), divided by the
+    bins' projected solid angles ``omega`` when given (two passes over one new array)."""
+    q = order / n
+    if omega is not None:
+        q /= omega
+    return np.moveaxis(q[:, :, 0], 2, 1), np.moveaxis(q[:, :, 1], 2, 1)
