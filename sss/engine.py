@@ -1099,11 +1099,11 @@ def simulate(
 
 def _mean_stderr(total: np.ndarray, total_sq: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Mean per photon and its standard error from per-photon sums and squared sums."""
-    mean = total / n
+    mean = np.divide(total, n, order="C")
     if n < 2:
         return mean, np.zeros_like(mean)
     # var = (total_sq / n - mean^2) n / (n - 1), se = sqrt(max(var, 0) / n), in place
-    se = total_sq / n
+    se = np.divide(total_sq, n, order="C")
     se -= mean * mean
     se *= n / (n - 1.0)
     np.maximum(se, 0.0, out=se)
@@ -1130,12 +1130,15 @@ def _assemble(
     first = plans[0]
     theta_o_edges, phi_edges, omega = _table_grid(first.theta_o_bins, first.phi_bins)
     N = first.photons
-    # the four tables at once: sums at 0, 2, 4, 6 and squared sums at 1, 3, 5, 7
-    means, errs = _mean_stderr(tab[..., 0::2], tab[..., 1::2], N)
-    means /= omega[..., None]
-    errs /= omega[..., None]
-    brdf, btdf, rs, ts = (means[..., k] for k in range(4))
-    brdf_se, btdf_se, rs_se, ts_se = (errs[..., k] for k in range(4))
+    # the four tables at once: sums at 0, 2, 4, 6 and squared sums at 1, 3, 5, 7 (of the
+    # last axis, moved first: each table, and each run's table, is one block of memory,
+    # which the results file copies from)
+    by_kind = np.moveaxis(tab, -1, 0)
+    means, errs = _mean_stderr(by_kind[0::2], by_kind[1::2], N)
+    means /= omega
+    errs /= omega
+    brdf, btdf, rs, ts = means
+    brdf_se, btdf_se, rs_se, ts_se = errs
     brdf_order, btdf_order = _per_order(order, N, omega)
 
     def scalar(i):
