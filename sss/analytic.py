@@ -1510,25 +1510,39 @@ def _rule_keys(
     sin_i: tuple[float, ...],
     t_edges: tuple[float, ...],
     p_edges: tuple[float, ...],
+    memo: dict | None = None,
 ) -> tuple[tuple, ...]:
     """The breakpoints of the rule of one side of a stack at each incident angle, as
     ``(theta_o breakpoints, phi breakpoints)`` (see :func:`_tables`).
 
-    :func:`_tables` asks once per distinct stack: the cases of a sweep mostly share
-    indices, depths and asymmetries (their albedos do not enter), and this search costs
-    about as much per case as the tables' kernel.
+    The search costs about as much per stack as the tables' kernel. Its parts depend on
+    fewer of the stack's numbers: the critical angles and exit pieces on the indices
+    only, the thin-layer pieces also on the depths, and the peak and grazing pieces of
+    each angle on the indices and asymmetries. With ``memo`` (a dict for one call of
+    :func:`_tables`), each part is searched once per distinct value of what it depends
+    on: the cases of a sweep mostly share most of them (a sweep of depths, its indices
+    and asymmetries).
     """
-    na, ta, ga = np.array(n), np.array(tau), np.array(g)
+    memo = {} if memo is None else memo
     te, pe = np.array(t_edges), np.array(p_edges)
-    bps = tuple(_critical_angles(na[1:-1], na[0] if reflect else na[-1]))
-    bps += _exit_breakpoints(reflect, na, te)
-    bps += _thin_breakpoints(reflect, na, ta, te)
-    keys = []
-    for ci, si in zip(cos_i, sin_i, strict=True):
-        peak_t, peak_p = _peak_breakpoints(reflect, si, ga, na, te, pe)
-        horizon = _grazing_breakpoints(reflect, ci, na, te)
-        keys.append((bps + peak_t + horizon, peak_p))
-    return tuple(keys)
+    key_n = ("n", reflect, n, t_edges)
+    if key_n not in memo:
+        na = np.array(n)
+        memo[key_n] = tuple(_critical_angles(na[1:-1], na[0] if reflect else na[-1]))
+        memo[key_n] += _exit_breakpoints(reflect, na, te)
+    key_tau = ("tau", reflect, n, tau, t_edges)
+    if key_tau not in memo:
+        memo[key_tau] = _thin_breakpoints(reflect, np.array(n), np.array(tau), te)
+    key_g = ("g", reflect, n, g, cos_i, sin_i, t_edges, p_edges)
+    if key_g not in memo:
+        na, ga = np.array(n), np.array(g)
+        per_angle = []
+        for ci, si in zip(cos_i, sin_i, strict=True):
+            peak_t, peak_p = _peak_breakpoints(reflect, si, ga, na, te, pe)
+            per_angle.append((peak_t + _grazing_breakpoints(reflect, ci, na, te), peak_p))
+        memo[key_g] = per_angle
+    bps = memo[key_n] + memo[key_tau]
+    return tuple((bps + angle_t, angle_p) for angle_t, angle_p in memo[key_g])
 
 
 def _tables(
@@ -1605,11 +1619,12 @@ def _tables(
     groups: dict[tuple, list[tuple[int, int, int]]] = {}
     grid = (tuple(cos_i.tolist()), tuple(sin_i.tolist()), tuple(t_edges.tolist()),
             tuple(p_edges.tolist()))  # fmt: skip
+    memo: dict = {}  # the parts of the rules' breakpoints the kinds share
     for v, u in enumerate(u_kind):
         for side in sides:
             if side == 0 and math.isinf(u_tau[v, n_layers - 1]):  # no BTDF below
                 continue
-            for t, key in enumerate(_rule_keys(side == 1, *kind_layers[u], *grid)):
+            for t, key in enumerate(_rule_keys(side == 1, *kind_layers[u], *grid, memo)):
                 groups.setdefault(key, []).append((v, t, side))
     for (bps, phi_bps), tasks_list in groups.items():
         rule = _rule_of(t_edges, p_edges, n_quad, bps, phi_bps)
