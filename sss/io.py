@@ -2090,16 +2090,20 @@ class ResultWriter:
         self._fresh = False
 
     def close(self) -> None:
-        """Write the final main file (fsync'ed), then remove the journal."""
+        """Write the final main file (fsync'ed), then remove the journal and the lock.
+
+        When writing fails (e.g. a full disk: ``OSError``), the writer keeps its lock and
+        its cases (in the journal): it can be closed again once the cause is gone, and no
+        second writer of the file starts meanwhile. The lock goes when the writer is
+        dropped or the process ends.
+        """
         if self._closed:
             return
         if self._read_only:
             self._closed = True
             return
-        try:
-            self._close_files()
-        finally:
-            self._unlock()
+        self._close_files()
+        self._unlock()
 
     def _close_files(self) -> None:
         done = False
@@ -2117,6 +2121,10 @@ class ResultWriter:
                 done = True
             except Exception as exc:  # noqa: BLE001 (then the file is built from the journal)
                 self._stage_broke(exc)
+                try:  # closed already (its fsync or rename failed): not left beside the file
+                    self.stage_path.unlink()
+                except OSError:
+                    pass
             if done:
                 _fsync_dir(self.path.parent)
                 self._replaced(by_path)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import signal
 import subprocess
@@ -1112,22 +1113,29 @@ def test_a_damaged_results_file_beside_its_journal_resumes_from_the_journal(tmp_
         ResultWriter(path, CONFIG, 4)
 
 
-def test_a_full_disk_keeps_the_cases_in_the_journal_and_fails_cleanly(tmp_path, monkeypatch):
-    """Too little free space for the staging file or a snapshot (simulated by the free
-    space reported): HDF5 is never left to meet a full disk mid-write. The staging file
-    is given up with a warning, the final snapshot fails with a clear OSError naming the
-    journal, nothing but the journal is left, load() reads every case from it, and once
-    there is room a rerun writes the file, equal to an uninterrupted run."""
+def _free_space(monkeypatch, free: int) -> dict:
+    """Make sss.io see ``room["free"]`` bytes free on every file system (the returned
+    dict, changed by the test as it goes)."""
     import shutil as sh
 
     real = sh.disk_usage
-    room = {"free": 1 << 20}  # 1 MiB: less than the margin
+    room = {"free": free}
 
     def disk_usage(path):
         u = real(path)
         return type(u)(u.total, u.total - room["free"], room["free"])
 
     monkeypatch.setattr("sss.io.shutil.disk_usage", disk_usage)
+    return room
+
+
+def test_a_full_disk_keeps_the_cases_in_the_journal_and_fails_cleanly(tmp_path, monkeypatch):
+    """Too little free space for the staging file or a snapshot (simulated by the free
+    space reported): HDF5 is never left to meet a full disk mid-write. The staging file
+    is given up with a warning, the final snapshot fails with a clear OSError naming the
+    journal, nothing but the journal is left, load() reads every case from it, and once
+    there is room a rerun writes the file, equal to an uninterrupted run."""
+    room = _free_space(monkeypatch, 1 << 20)  # 1 MiB: less than the margin
     path = tmp_path / "r.h5"
     w = ResultWriter(path, CONFIG, 4)
     full = r"cannot write the results file .*safe in the journal"
@@ -1147,6 +1155,44 @@ def test_a_full_disk_keeps_the_cases_in_the_journal_and_fails_cleanly(tmp_path, 
     ref = tmp_path / "ref.h5"
     write_all(ref, 4)
     assert_same_variables(path, ref)
+
+
+def test_a_failed_close_keeps_the_lock_and_can_be_retried(tmp_path, monkeypatch):
+    """close() that fails (the final file cannot be written: a full disk) released the
+    lock while the writer still held its open journal: a second writer of the file could
+    start beside it. Now the lock stays with the writer until a close succeeds (or the
+    writer is dropped); once there is room again, close() writes the file, equal to an
+    uninterrupted run, and removes the journal and the lock."""
+    room = _free_space(monkeypatch, 1 << 40)
+    path = tmp_path / "r.h5"
+    w = ResultWriter(path, CONFIG, 3)
+    for i in range(3):
+        commit_case(w, i)
+    # the staging file fails at the end (an I/O error), and there is no room to build
+    # the file from the journal instead
+    real_fsync = sss.io._fsync_file
+
+    def failing_fsync(p):
+        if p == w.stage_path:
+            raise OSError(errno.EIO, "Input/output error (simulated)")
+        real_fsync(p)
+
+    monkeypatch.setattr(sss.io, "_fsync_file", failing_fsync)
+    room["free"] = 1 << 20  # 1 MiB: less than the margin
+    with pytest.warns(UserWarning, match=r"\.stage: .*simulated"):
+        with pytest.raises(OSError, match="safe in the journal"):
+            w.close()
+    assert w.lock_path.exists()
+    with pytest.raises(ResultFileConflict, match="being written by another run"):
+        ResultWriter(path, CONFIG, 3)
+    room["free"] = 1 << 40
+    w.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.h5"]
+    ref = tmp_path / "ref.h5"
+    write_all(ref, 3)
+    assert_same_variables(path, ref)
+    with ResultWriter(path, CONFIG, 3) as w2:  # the file is free again
+        assert w2.done_cases() == {0, 1, 2}
 
 
 def test_load_of_a_missing_file_names_it_and_says_whether_a_journal_held_nothing(tmp_path):
