@@ -434,7 +434,7 @@ def compute_cases(case_plans: Sequence, stacks: Mapping, executor, progress=None
     from .executor import split_jobs
 
     plans = dict(case_plans)
-    pending = {idx: len(p.groups()) for idx, p in case_plans}
+    pending = {idx: len(p.group_keys()) for idx, p in case_plans}
     partial: dict[int, dict] = {idx: {} for idx in pending}
     seconds: dict[int, float] = dict.fromkeys(pending, 0.0)
 

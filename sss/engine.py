@@ -37,6 +37,7 @@ __all__ = [
     "run_many",
     "table_relative_error",
     "RunPlan",
+    "GroupKeys",
     "GROUP_CHUNKS",
     "DEFAULT_MAX_INTERACTIONS",
     "MAX_PHOTONS",
@@ -144,6 +145,70 @@ def _check_theta_i(theta_i) -> np.ndarray:
     return arr
 
 
+class GroupKeys(Sequence):
+    """Consecutive ``(angle index, group index)`` keys of a plan in reduction order
+    (angle by angle, groups in order): positions ``start .. stop - 1`` of that order, with
+    ``n_groups`` groups an angle, held as the range, not as a list (a plan of the most
+    photons has 2**26 groups an angle).
+
+    A read-only sequence of tuples: ``len``, iteration, indexing and slices (a slice of
+    step 1 is a ``GroupKeys``). Equal to another ``GroupKeys`` of the same keys, as
+    ``range`` objects are; compare with a list or tuple through ``list(keys)``.
+    """
+
+    __slots__ = ("n_groups", "start", "stop")
+
+    def __init__(self, n_groups: int, start: int, stop: int) -> None:
+        if n_groups < 1 or not 0 <= start <= stop:
+            raise ValueError(f"GroupKeys({n_groups}, {start}, {stop}): need n_groups >= 1 "
+                             "and 0 <= start <= stop")  # fmt: skip
+        self.n_groups = int(n_groups)
+        self.start = int(start)
+        self.stop = int(stop)
+
+    def __len__(self) -> int:
+        return self.stop - self.start
+
+    def __getitem__(self, i):  # noqa: ANN001, ANN204 (int or slice)
+        positions = range(self.start, self.stop)[i]  # IndexError, TypeError as range's
+        if isinstance(positions, range):
+            if positions.step == 1 or len(positions) <= 1:
+                return GroupKeys(self.n_groups, positions.start, positions.start + len(positions))
+            return [divmod(p, self.n_groups) for p in positions]
+        return divmod(positions, self.n_groups)
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        for p in range(self.start, self.stop):
+            yield divmod(p, self.n_groups)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, GroupKeys):
+            return NotImplemented
+        if len(self) != len(other):
+            return False
+        if not len(self) or self.n_groups == other.n_groups:
+            return not len(self) or self.start == other.start
+        return list(self) == list(other)
+
+    def __hash__(self) -> int:  # equal key sequences share their length and ends
+        return hash((len(self), self[0], self[-1]) if len(self) else ())
+
+    def __repr__(self) -> str:
+        return f"GroupKeys(n_groups={self.n_groups}, start={self.start}, stop={self.stop})"
+
+    def __reduce__(self) -> tuple:  # pickles as its three numbers
+        return (GroupKeys, (self.n_groups, self.start, self.stop))
+
+    def photons(self, plan: RunPlan) -> int:
+        """Photons of these groups of ``plan`` (every group is full but the last of each
+        angle): the sum of :meth:`RunPlan.group_photons` over the keys, without listing
+        them."""
+        g = self.n_groups
+        last = self.stop // g - self.start // g  # keys whose group is an angle's last
+        full = GROUP_CHUNKS * kernel.CHUNK_SIZE
+        return (len(self) - last) * full + last * plan.group_photons(g - 1)
+
+
 @dataclass(frozen=True)
 class RunPlan:
     """A validated run: the stack as kernel arrays and the fixed chunk/group layout.
@@ -243,6 +308,10 @@ class RunPlan:
     def groups(self) -> list[tuple[int, int]]:
         """Every ``(angle index, group index)`` in reduction order."""
         return list(self.iter_groups())
+
+    def group_keys(self) -> GroupKeys:
+        """:meth:`groups` as a :class:`GroupKeys` range (no list, for any photon count)."""
+        return GroupKeys(self.n_groups, 0, self.theta_i.size * self.n_groups)
 
     def iter_groups(self) -> Iterator[tuple[int, int]]:
         """:meth:`groups`, one at a time."""

@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from .engine import RunPlan
+from .engine import GroupKeys, RunPlan
 
 __all__ = [
     "Job",
@@ -45,18 +45,21 @@ class Job:
         Index of the case in the batch.
     plan : RunPlan
         The case's run plan (:func:`sss.engine.plan_run`).
-    groups : tuple of (int, int)
+    groups : sequence of (int, int)
         ``(angle index, group index)`` keys of the groups this job computes, in
-        reduction order.
+        reduction order: a :class:`sss.engine.GroupKeys` range (as :func:`split_jobs`
+        makes them, for any photon count) or a tuple.
     """
 
     case_index: int
     plan: RunPlan
-    groups: tuple[tuple[int, int], ...]
+    groups: Sequence[tuple[int, int]]
 
     @property
     def photons(self) -> int:
         """Photons this job launches."""
+        if isinstance(self.groups, GroupKeys):
+            return self.groups.photons(self.plan)
         return sum(self.plan.group_photons(j) for _, j in self.groups)
 
 
@@ -88,15 +91,14 @@ def split_jobs(case_plans: Sequence[tuple[int, RunPlan]], workers: int) -> list[
     jobs = []
     split = len(case_plans) < workers
     for idx, plan in case_plans:
-        groups = plan.groups()
+        groups = plan.group_keys()
         if not split or len(groups) == 1:
-            jobs.append(Job(idx, plan, tuple(groups)))
+            jobs.append(Job(idx, plan, groups))
             continue
         n = len(groups)
         n_parts = min(n, max(workers, math.ceil(n / JOB_GROUPS)))
-        bounds = [n * p // n_parts for p in range(n_parts + 1)]
         for p in range(n_parts):
-            jobs.append(Job(idx, plan, tuple(groups[bounds[p] : bounds[p + 1]])))
+            jobs.append(Job(idx, plan, groups[n * p // n_parts : n * (p + 1) // n_parts]))
     return jobs
 
 

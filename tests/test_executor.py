@@ -231,7 +231,7 @@ def test_split_cases_are_cut_into_consecutive_parts():
         assert all(0 < len(job.groups) <= JOB_GROUPS for job in jobs)
         assert sum(job.photons for job in jobs) == plan.photons * plan.theta_i.size
     whole = split_jobs([(0, big), (1, small)], 2)
-    assert [job.groups for job in whole] == [tuple(big.groups()), tuple(small.groups())]
+    assert [list(job.groups) for job in whole] == [big.groups(), small.groups()]
 
 
 def test_large_tables_make_smaller_batches_and_waves_with_the_same_bits(monkeypatch):
@@ -307,3 +307,38 @@ def test_each_local_cluster_gives_its_workers_their_share_of_the_cores():
         share = max(1, cores // n)
         assert all(v == share for v in seen.values()), seen
         assert os.environ.get("NUMBA_NUM_THREADS") == before
+
+
+def test_jobs_hold_their_groups_as_a_range_for_any_photon_count():
+    """A job's groups were a tuple of every (angle, group) key: a case of the most
+    photons (2**26 groups an angle) took gigabytes to plan, and as much to ship to a
+    Dask worker. They are now a GroupKeys range: the same keys, in the same order, of a
+    few numbers whatever the photon count."""
+    import pickle
+
+    from sss.engine import MAX_PHOTONS, GroupKeys
+    from sss.executor import split_jobs
+
+    slab = Stack([Layer(optical_depth=1.0, albedo=0.5)])
+    plan = plan_run(slab, [0.0, 30.0], 2**30 + 5, 1)  # 4097 groups an angle, the last short
+    (job,) = split_jobs([(0, plan)], 1)
+    assert isinstance(job.groups, GroupKeys) and len(pickle.dumps(job)) < len(
+        pickle.dumps(tuple(plan.groups()))
+    )
+    assert len(pickle.dumps(job.groups)) < 200
+    assert list(job.groups) == plan.groups() and len(job.groups) == 2 * 4097
+    assert job.photons == 2 * plan.photons
+    keys, listed = job.groups, plan.groups()
+    for sl in (slice(3, 4100), slice(4095, 4099), slice(-5, None), slice(10, 2, -3)):
+        assert list(keys[sl]) == listed[sl]
+        part = Job(0, plan, keys[sl])
+        assert part.photons == sum(plan.group_photons(j) for _, j in listed[sl])
+    assert keys[4097] == (1, 0) and keys[-1] == (1, 4096)
+    assert keys[2:5] == GroupKeys(4097, 2, 5) and hash(keys[2:5]) == hash(GroupKeys(4097, 2, 5))
+    assert GroupKeys(5, 1, 3) == GroupKeys(6, 1, 3) and GroupKeys(5, 3, 6) != GroupKeys(6, 3, 6)
+    with pytest.raises(IndexError):
+        keys[2 * 4097]
+    huge = plan_run(slab, [0.0, 30.0], MAX_PHOTONS, 1)
+    jobs = split_jobs([(0, huge)], 1) + split_jobs([(0, huge), (1, huge)], 2)
+    assert [len(j.groups) for j in jobs] == [2 * 2**26] * 3
+    assert all(j.photons == 2 * MAX_PHOTONS for j in jobs)
