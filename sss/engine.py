@@ -813,11 +813,16 @@ def run_many(
                 while k1 < nb and batch[k1][:2] == (i, t) and batch[k1][2] // GROUP_CHUNKS == j:
                     k1 += 1
                 out = outs[i]
-                if key not in out:
+                if key in out:
+                    kernel.add_slots(*out[key], *slots, k0, k1)
+                else:
                     if j < _reduced_count(out, t):
                         raise ValueError(f"chunk {c} of angle {t}: its group is already reduced")
-                    out[key] = plans[i].empty_tally()
-                kernel.add_slots(*out[key], *slots, k0, k1)
+                    # a new group's tally starts as a copy of its first chunk's: the bits of
+                    # adding it to zeros (every tally sums terms >= 0, so there is no -0.0)
+                    out[key] = tuple(s[k0].copy() for s in slots)
+                    if k1 > k0 + 1:
+                        kernel.add_slots(*out[key], *slots, k0 + 1, k1)
                 if batch[k1 - 1][2] == min((j + 1) * GROUP_CHUNKS, plans[i].n_chunks) - 1:
                     _fold(out, t, j)  # the group's last chunk has run
                 if done is not None and b0 + k0 <= last[i] < b0 + k1:
