@@ -640,9 +640,12 @@ def _interruptible():
     """Ctrl-C during a run is not lost: SIGINT raises KeyboardInterrupt as usual and also
     sets :data:`_INTERRUPTED`, which the run checks after each wave
     (:func:`_check_interrupt`). A KeyboardInterrupt raised inside a callback that Python
-    runs on its own (a weakref's, a finalizer) is printed and dropped, and the run went
-    on to the end as if nothing had been pressed. Installed only over Python's default
-    handler, in the main thread."""
+    runs on its own (a weakref's, a finalizer) is dropped by Python, and the run went
+    on to the end as if nothing had been pressed; Python also printed it, with a
+    traceback ("Exception ignored in ..."): while the handler is installed, such a
+    dropped KeyboardInterrupt is not printed (the event has it; other unraisable
+    exceptions are, as before). Installed only over Python's default handler, in the
+    main thread."""
     _INTERRUPTED.clear()
     if (
         threading.current_thread() is not threading.main_thread()
@@ -655,11 +658,20 @@ def _interruptible():
         _INTERRUPTED.set()
         raise KeyboardInterrupt
 
+    previous_hook = sys.unraisablehook
+
+    def unraisable(info) -> None:  # noqa: ANN001 (sys.UnraisableHookArgs)
+        if info.exc_type is KeyboardInterrupt and _INTERRUPTED.is_set():
+            return
+        previous_hook(info)
+
     signal.signal(signal.SIGINT, on_sigint)
+    sys.unraisablehook = unraisable
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+        sys.unraisablehook = previous_hook
 
 
 def _check_interrupt() -> None:

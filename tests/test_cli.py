@@ -814,3 +814,40 @@ def test_an_interrupted_overwrite_run_says_to_resume_without_overwrite(
     assert last.endswith("rerun the same command without --overwrite to resume"), last
     assert main([str(cfg), "--out", str(out)]) == 0
     assert "resuming" in capsys.readouterr().out
+
+
+def test_a_ctrl_c_that_a_weakref_callback_swallows_is_kept_and_not_printed(monkeypatch):
+    """SIGINT while Python runs a weakref callback: the KeyboardInterrupt the handler
+    raises there is dropped by Python and went to sys.unraisablehook, which printed it
+    with a traceback among the run's last lines (a Dask test saw it once in six CI
+    runs). The run's handler records the Ctrl-C (the run stops after its wave, as
+    before) and no longer hands that KeyboardInterrupt to the hook; other unraisable
+    exceptions still reach it."""
+    import weakref
+
+    from sss.cli import _check_interrupt, _interruptible
+
+    seen = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda info: seen.append(info.exc_type))
+
+    class Thing:
+        pass
+
+    def ctrl_c(ref):
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(10_000):  # the handler runs in this frame
+            pass
+
+    def fails(ref):
+        raise ValueError("a callback's own error")
+
+    with pytest.raises(KeyboardInterrupt):
+        with _interruptible():
+            a, b = Thing(), Thing()
+            refs = [weakref.ref(a, ctrl_c), weakref.ref(b, fails)]
+            del a, b
+            _check_interrupt()  # the run's check after a wave
+    assert seen == [ValueError] and len(refs) == 2
+    assert sys.unraisablehook is not None and signal.getsignal(signal.SIGINT) is (
+        signal.default_int_handler
+    )
