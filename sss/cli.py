@@ -670,8 +670,10 @@ def _interruptible():
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        sys.unraisablehook = previous_hook
+        try:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+        finally:  # also after a Ctrl-C that the default handler raises right away
+            sys.unraisablehook = previous_hook
 
 
 def _check_interrupt() -> None:

@@ -172,7 +172,9 @@ class GroupKeys(Sequence):
     def __getitem__(self, i):  # noqa: ANN001, ANN204 (int or slice)
         positions = range(self.start, self.stop)[i]  # IndexError, TypeError as range's
         if isinstance(positions, range):
-            if positions.step == 1 or len(positions) <= 1:
+            if not positions:  # of any step (a reversed one may start at -1)
+                return GroupKeys(self.n_groups, self.start, self.start)
+            if positions.step == 1 or len(positions) == 1:
                 return GroupKeys(self.n_groups, positions.start, positions.start + len(positions))
             return [divmod(p, self.n_groups) for p in positions]
         return divmod(positions, self.n_groups)

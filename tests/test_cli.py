@@ -851,3 +851,25 @@ def test_a_ctrl_c_that_a_weakref_callback_swallows_is_kept_and_not_printed(monke
     assert sys.unraisablehook is not None and signal.getsignal(signal.SIGINT) is (
         signal.default_int_handler
     )
+
+
+def test_interruptible_restores_unraisablehook_when_ctrl_c_hits_the_restore(monkeypatch):
+    """A Ctrl-C right after the default SIGINT handler is back (here: raised as the
+    restoring ``signal.signal`` returns) skipped restoring ``sys.unraisablehook``: the
+    run's hook stayed installed for the rest of the process."""
+    from sss import cli
+
+    real_signal = signal.signal
+
+    def signal_then_ctrl_c(signum, handler):
+        previous = real_signal(signum, handler)
+        if handler is signal.default_int_handler:
+            raise KeyboardInterrupt
+        return previous
+
+    before = sys.unraisablehook
+    monkeypatch.setattr(signal, "signal", signal_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt), cli._interruptible():
+        assert sys.unraisablehook is not before
+    assert sys.unraisablehook is before
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -342,3 +342,19 @@ def test_jobs_hold_their_groups_as_a_range_for_any_photon_count():
     jobs = split_jobs([(0, huge)], 1) + split_jobs([(0, huge), (1, huge)], 2)
     assert [len(j.groups) for j in jobs] == [2 * 2**26] * 3
     assert all(j.photons == 2 * MAX_PHOTONS for j in jobs)
+
+
+def test_group_keys_empty_slices_of_any_step():
+    """An empty slice of a GroupKeys is an empty GroupKeys, as for a list, whatever its
+    step: a reversed empty slice at position 0 (``range(0, n)[-n - 1 :: -1]`` starts at
+    -1) raised ValueError."""
+    from sss.engine import GroupKeys
+
+    keys = GroupKeys(3, 0, 7)
+    listed = list(keys)
+    bounds = (None, -10, -7, -3, -1, 0, 1, 3, 7, 10)
+    for start in bounds:
+        for stop in bounds:
+            for step in (None, 1, -1, 2, -2):
+                assert list(keys[start:stop:step]) == listed[start:stop:step]
+    assert list(GroupKeys(3, 0, 0)[::-1]) == [] and len(GroupKeys(2, 0, 4)[-9::-1]) == 0
