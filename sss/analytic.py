@@ -1381,8 +1381,8 @@ def single_scatter_brdf_table(
     :func:`bin_average` of :func:`single_scatter_brdf` with these breakpoints (same nodes
     and weights; to rounding), evaluated by a numba kernel that computes the
     light's internal directions once, the viewer's once per ``theta_o`` node and only the
-    phase function per ``(theta_o, phi)`` node, one layer at a time with unit albedo
-    (the table is the albedo-weighted sum of the layers' tables).
+    phase function per ``(theta_o, phi)`` node (a one-layer stack with unit albedo, the
+    table then scaled by the albedo: see :func:`single_scatter_tables`).
 
     Parameters
     ----------
@@ -1476,10 +1476,12 @@ def single_scatter_tables(
     """:func:`single_scatter_brdf_table` and :func:`single_scatter_btdf_table` of many
     stacks at once (the cases of a sweep), computed in parallel on numba threads.
 
-    The numbers are those of the two single-stack functions (the same code). The tables
-    are linear in each layer's albedo, so stacks that differ only in their albedos (an
-    albedo sweep) share one integration per layer, with unit albedo, and each table is
-    the albedo-weighted sum of those (equal, to rounding, to integrating each stack).
+    The numbers are those of the two single-stack functions (the same code), whatever
+    the other stacks of the call. The tables are linear in the albedo: one-layer stacks
+    that differ only in albedo (an albedo sweep) share one integration, with unit
+    albedo, and each table is its albedo times that one (equal, to rounding, to
+    integrating it with its albedo). Stacks of several layers are integrated as they
+    are, once per distinct stack.
 
     Parameters
     ----------
@@ -1585,13 +1587,17 @@ def _tables(
     cos_i, sin_i = _outside_cos_sin(ti)
     n_layers = tau.shape[1]
     # The tables are linear in each layer's albedo: it enters layer k's terms as a factor
-    # (:func:`_brdf_layers`, :func:`_btdf_layers`) and nothing else. So each distinct
-    # (indices, depths, asymmetries) is integrated once per layer, with unit albedo in that
-    # layer and 0 in the others ("units": the cases of an albedo sweep share them), and
-    # case c's table is sum_k alb[c, k] * unit_k. Layers of albedo 0 in every case of a
-    # kind need no unit.
-    # kinds: the distinct rows of (indices, depths, asymmetries), in order of first use
-    rows = np.concatenate([n, tau, g], axis=1)
+    # (:func:`_brdf_layers`, :func:`_btdf_layers`) and nothing else. A one-layer stack is
+    # integrated with unit albedo ("unit"), once per distinct (indices, depth, asymmetry):
+    # the cases of an albedo sweep share it, and case c's table is alb[c] * unit. A stack
+    # of several layers is integrated as it is, once per distinct stack (splitting it into
+    # one unit per layer would repeat the directions' work per layer, for all but albedo
+    # sweeps a loss). Which way a stack goes depends on it alone, so its numbers do not
+    # depend on the other cases of a call (nor on how a run is split into waves or jobs).
+    by_albedo = n_layers == 1
+    # kinds: the distinct rows of (indices, depths, asymmetries[, albedos]), in order of
+    # first use
+    rows = np.concatenate([n, tau, g] if by_albedo else [n, tau, g, alb], axis=1)
     _, first, kind_of = np.unique(rows, axis=0, return_index=True, return_inverse=True)
     order = np.argsort(first)  # kind numbers in order of first use
     rank = np.empty_like(order)
@@ -1601,18 +1607,17 @@ def _tables(
     kind_layers = [
         (tuple(n[c].tolist()), tuple(tau[c].tolist()), tuple(g[c].tolist())) for c in first
     ]
-    lit = np.zeros((first.size, n_layers), dtype=bool)  # some case has albedo > 0
-    np.logical_or.at(lit, kind_of, alb > 0.0)
-    unit_of = np.full((first.size, n_layers), -1, dtype=np.int64)
-    kind_u, layer_u = np.nonzero(lit)
-    unit_of[kind_u, layer_u] = np.arange(kind_u.size)
+    lit = np.zeros(first.size, dtype=bool)  # some albedo > 0 in some case of the kind
+    np.logical_or.at(lit, kind_of, (alb > 0.0).any(axis=1))
+    unit_of = np.full(first.size, -1, dtype=np.int64)  # the unit of each kind
+    (kind_u,) = np.nonzero(lit)
+    unit_of[kind_u] = np.arange(kind_u.size)
     u_kind = kind_u.tolist()
     u_tau, u_g, u_n = tau[first[kind_u]], g[first[kind_u]], n[first[kind_u]]
     out = np.zeros((len(stacks), 2, ti.size, t_edges.size - 1, p_edges.size - 1))
     if not u_kind:
         return out
-    u_alb = np.zeros((len(u_kind), n_layers))
-    u_alb[np.arange(len(u_kind)), layer_u] = 1.0
+    u_alb = np.ones((len(u_kind), 1)) if by_albedo else alb[first[kind_u]]
     units = np.zeros((len(u_kind), *out.shape[1:]))
     # the (unit, angle, side) tables that share a quadrature rule (the same critical
     # angles and exit pieces, and the same peak and grazing pieces if any) run together
@@ -1636,13 +1641,12 @@ def _tables(
         )  # fmt: skip
         for v, t, side in tasks_list:
             units[v, side, t] /= rule.norm
-    for k in range(n_layers):
-        v = unit_of[kind_of, k]
-        has = v >= 0
-        if has.all():
-            out += alb[:, k, None, None, None, None] * units[v]
-        else:
-            out[has] += alb[has, k, None, None, None, None] * units[v[has]]
+    v = unit_of[kind_of]
+    has = v >= 0
+    if by_albedo:
+        out[has] = alb[has, 0, None, None, None, None] * units[v[has]]
+    else:
+        out[has] = units[v[has]]
     return out
 
 

@@ -1262,56 +1262,63 @@ def test_single_scatter_tables_of_many_stacks_equal_the_single_stack_tables():
     assert not btdf[2].any()
 
 
-def test_single_scatter_tables_integrate_each_kind_of_stack_once_per_layer(monkeypatch):
-    """The tables are linear in each layer's albedo: the cases of a sweep that differ only
-    in albedos share one integration per layer (with unit albedo), and each case's table
-    is the albedo-weighted sum of them. The numbers are those of the single-stack tables
-    and of the point functions' bin averages (to rounding); a layer of albedo 0 in every
-    case needs no integration, and finite and semi-infinite stacks may share a call."""
+def test_single_scatter_tables_integrate_each_kind_of_stack_once(monkeypatch):
+    """The tables are linear in each layer's albedo. One-layer cases that differ only in
+    albedo share one integration (unit albedo; the table is albedo x unit), a case of
+    albedo 0 needs none, and finite and semi-infinite stacks may share a call. A stack of
+    several layers is integrated as it is, once per distinct stack. Either way a case's
+    numbers do not depend on the other cases of the call (they equal the single-stack
+    tables bit for bit), and they are the point functions' bin averages to rounding."""
 
-    def two(a_top, a_bottom, tau_bottom=1.5):
+    def one(a, tau=1.5):
+        return Stack([Layer(optical_depth=tau, albedo=a, g=0.3, n=1.3)])
+
+    def two(a_top, a_bottom):
         return Stack(
             [
                 Layer(optical_depth=0.4, albedo=a_top, g=0.3, n=1.3),
-                Layer(optical_depth=tau_bottom, albedo=a_bottom, g=-0.2, n=1.5),
-            ],
+                Layer(optical_depth=1.5, albedo=a_bottom, g=-0.2, n=1.5),
+            ]
         )  # n = 1 outside: no critical angles, so plain bin averages use the same rule
 
-    stacks = [two(0.0, 0.7), two(0.9, 0.7), two(0.2, 0.0), two(0.5, 0.95),
-              two(0.0, 0.3, math.inf), two(0.0, 0.6, math.inf)]  # fmt: skip
     t_edges = np.linspace(0.0, 90.0, 7)
     p_edges = np.linspace(0.0, 180.0, 5)
     theta_i = [0.0, 50.0]
-    calls = []
     kernel = an._tables_many
 
-    def counting(task_case, *args):
-        calls.append(task_case.size)
-        return kernel(task_case, *args)
+    def tasks(stacks):
+        calls = []
 
-    monkeypatch.setattr(an, "_tables_many", counting)
-    brdf, btdf = an.single_scatter_tables(stacks, theta_i, t_edges, p_edges, n_quad=6)
-    # units: finite kind, both layers (top, bottom); semi-infinite kind, bottom only;
-    # 2 angles; BRDF for all 3 units, BTDF for the 2 finite ones
-    assert sum(calls) == (3 + 2) * 2
-    monkeypatch.setattr(an, "_tables_many", kernel)
-    for c, stack in enumerate(stacks):
-        assert np.array_equal(
-            brdf[c], an.single_scatter_brdf_table(stack, theta_i, t_edges, p_edges, n_quad=6)
-        )
-        assert np.array_equal(
-            btdf[c], an.single_scatter_btdf_table(stack, theta_i, t_edges, p_edges, n_quad=6)
-        )
-        for table, point in ((brdf, an.single_scatter_brdf), (btdf, an.single_scatter_btdf)):
-            want = an.bin_average(
-                lambda ti, to, ph, s=stack, f=point: f(s, ti, to, ph),
-                theta_i, t_edges, p_edges, n_quad=6, breakpoints=[],
-            )  # fmt: skip
-            if math.isinf(stack.layers[-1].optical_depth) and point is an.single_scatter_btdf:
-                assert not table[c].any()
-            else:
-                np.testing.assert_allclose(table[c], want, rtol=1e-13, atol=1e-16)
-    assert brdf[2].any() and brdf[4].any()
+        def counting(task_case, *args):
+            calls.append(task_case.size)
+            return kernel(task_case, *args)
+
+        monkeypatch.setattr(an, "_tables_many", counting)
+        out = an.single_scatter_tables(stacks, theta_i, t_edges, p_edges, n_quad=6)
+        monkeypatch.setattr(an, "_tables_many", kernel)
+        return sum(calls), out
+
+    ones = [one(0.7), one(0.9), one(0.0), one(0.95), one(0.3, math.inf), one(0.6, math.inf)]
+    # 2 integrations (finite, semi-infinite) x 2 angles x BRDF, + the finite one's BTDF
+    assert tasks(ones)[0] == 2 * 2 + 2
+    twos = [two(0.0, 0.7), two(0.9, 0.7), two(0.9, 0.7), two(0.0, 0.0)]
+    assert tasks(twos)[0] == 2 * 2 * 2  # the two distinct lit stacks, both sides
+    for stacks in (ones, twos):
+        _, (brdf, btdf) = tasks(stacks)
+        for c, stack in enumerate(stacks):
+            alone_r = an.single_scatter_brdf_table(stack, theta_i, t_edges, p_edges, n_quad=6)
+            alone_t = an.single_scatter_btdf_table(stack, theta_i, t_edges, p_edges, n_quad=6)
+            assert np.array_equal(brdf[c], alone_r) and np.array_equal(btdf[c], alone_t)
+            for table, point in ((brdf, an.single_scatter_brdf), (btdf, an.single_scatter_btdf)):
+                want = an.bin_average(
+                    lambda ti, to, ph, s=stack, f=point: f(s, ti, to, ph),
+                    theta_i, t_edges, p_edges, n_quad=6, breakpoints=[],
+                )  # fmt: skip
+                if stack.semi_infinite and point is an.single_scatter_btdf:
+                    assert not table[c].any()
+                else:
+                    np.testing.assert_allclose(table[c], want, rtol=1e-13, atol=1e-16)
+        assert brdf[0].any() and not brdf[2 if stacks is ones else 3].any()
 
 
 def test_single_scatter_tables_invalid_arguments():
