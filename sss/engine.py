@@ -88,8 +88,14 @@ MAX_PHOTONS = _STREAM_STRIDE * kernel.CHUNK_SIZE
 
 
 def _check_int(name: str, value, lo: int, hi: int | None = None) -> int:
+    """``value`` as an int in ``[lo, hi]``: an integer, or a float of integral value
+    (``photons=1e5``, as in the configs and the other modules' arguments); ValueError
+    naming ``name`` and the range otherwise (bools, strings, NaN and inf included)."""
     rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+    integral = isinstance(value, numbers.Integral) or (
+        isinstance(value, numbers.Real) and math.isfinite(value) and float(value).is_integer()
+    )
+    if isinstance(value, (bool, np.bool_)) or not integral:
         raise ValueError(f"{name} must be an integer in allowed range {rng}, got {value!r}")
     v = int(value)
     if v < lo or (hi is not None and v > hi):
@@ -1116,7 +1122,8 @@ def simulate(
         twice, with streams of its own each time: two independent estimates.
     photons : int
         Photons launched per incident angle, 1..:data:`MAX_PHOTONS` (``2**44``: each
-        chunk of an angle has a random stream of its own).
+        chunk of an angle has a random stream of its own). This and the other integer
+        arguments also take a float of integral value (``1e5``).
     seed : int
         Seed of the random streams, in [0, 2**63 - 1].
     theta_o_bins : int

@@ -550,6 +550,20 @@ def test_masked_incident_angles_are_refused():
     np.testing.assert_array_equal(plan.theta_i, [0.0, 40.0])
 
 
+def test_integral_floats_are_integers():
+    """simulate refused photons=1e5 (a float) while the configs, sss.fit, sss.infer and
+    sss.analytic take an integral float for an integer: now the engine takes it too, with
+    the numbers of the int; a fractional, infinite or NaN value is still refused."""
+    want = simulate(GOOD, [0.0], 3000, 7, theta_o_bins=4, phi_bins=3, max_order=2)
+    got = simulate(GOOD, [0.0], 3e3, np.float64(7.0), theta_o_bins=4.0, phi_bins=np.float32(3),
+                   max_order=2.0, threads=1.0)  # fmt: skip
+    assert got.photons == 3000 and type(got.photons) is int and got.seed == 7
+    assert np.array_equal(got.brdf, want.brdf) and np.array_equal(got.btdf, want.btdf)
+    for bad in (3000.5, math.inf, math.nan):
+        with pytest.raises(ValueError, match=r"photons must be an integer in allowed range"):
+            simulate(GOOD, [0.0], bad, 7)
+
+
 def test_tables_that_cannot_fit_in_memory_are_refused_before_the_run(monkeypatch):
     """simulate and simulate_to_precision checked no memory need (only the command line
     did): a table layout too large for the machine's memory took it all in the tally
