@@ -1512,7 +1512,7 @@ def _rule_keys(
     sin_i: tuple[float, ...],
     t_edges: tuple[float, ...],
     p_edges: tuple[float, ...],
-    memo: dict | None = None,
+    memo: dict,
 ) -> tuple[tuple, ...]:
     """The breakpoints of the rule of one side of a stack at each incident angle, as
     ``(theta_o breakpoints, phi breakpoints)`` (see :func:`_tables`).
@@ -1520,12 +1520,11 @@ def _rule_keys(
     The search costs about as much per stack as the tables' kernel. Its parts depend on
     fewer of the stack's numbers: the critical angles and exit pieces on the indices
     only, the thin-layer pieces also on the depths, and the peak and grazing pieces of
-    each angle on the indices and asymmetries. With ``memo`` (a dict for one call of
-    :func:`_tables`), each part is searched once per distinct value of what it depends
-    on: the cases of a sweep mostly share most of them (a sweep of depths, its indices
-    and asymmetries).
+    each angle on the indices and asymmetries. ``memo`` (a dict for one call of
+    :func:`_tables`) keeps each part, so that it is searched once per distinct value of
+    what it depends on: the cases of a sweep mostly share most of them (a sweep of
+    depths, its indices and asymmetries).
     """
-    memo = {} if memo is None else memo
     te, pe = np.array(t_edges), np.array(p_edges)
     key_n = ("n", reflect, n, t_edges)
     if key_n not in memo:

@@ -194,8 +194,10 @@ class GroupKeys(Sequence):
             return NotImplemented
         if len(self) != len(other):
             return False
-        if not len(self) or self.n_groups == other.n_groups:
-            return not len(self) or self.start == other.start
+        if not len(self):
+            return True
+        if self.n_groups == other.n_groups:
+            return self.start == other.start
         return list(self) == list(other)
 
     def __hash__(self) -> int:  # equal key sequences share their length and ends
@@ -315,7 +317,7 @@ class RunPlan:
 
     def groups(self) -> list[tuple[int, int]]:
         """Every ``(angle index, group index)`` in reduction order."""
-        return list(self.iter_groups())
+        return list(self.group_keys())
 
     def group_keys(self) -> GroupKeys:
         """:meth:`groups` as a :class:`GroupKeys` range (no list, for any photon count)."""
@@ -323,8 +325,7 @@ class RunPlan:
 
     def iter_groups(self) -> Iterator[tuple[int, int]]:
         """:meth:`groups`, one at a time."""
-        for t in range(self.theta_i.size):
-            yield from ((t, j) for j in range(self.n_groups))
+        return iter(self.group_keys())
 
     def group_chunks(self, j: int) -> range:
         """The chunks of group ``j`` of an angle."""
