@@ -1596,13 +1596,19 @@ def _tables(
     by_albedo = n_layers == 1
     # kinds: the distinct rows of (indices, depths, asymmetries[, albedos]), in order of
     # first use
+    # (a dict of the rows' values, not np.unique(axis=0): numpy turns a Ctrl-C in the
+    # Python helpers of its structured-array comparison into a TypeError)
     rows = np.concatenate([n, tau, g] if by_albedo else [n, tau, g, alb], axis=1)
-    _, first, kind_of = np.unique(rows, axis=0, return_index=True, return_inverse=True)
-    order = np.argsort(first)  # kind numbers in order of first use
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.size)
-    kind_of = rank[kind_of.ravel()]
-    first = first[order]  # a case of each kind
+    kind_by_row: dict[tuple[float, ...], int] = {}
+    first_case: list[int] = []  # the first case of each kind
+    kinds: list[int] = []
+    for c, row in enumerate(rows.tolist()):
+        kind = kind_by_row.setdefault(tuple(row), len(first_case))
+        if kind == len(first_case):
+            first_case.append(c)
+        kinds.append(kind)
+    kind_of = np.array(kinds, dtype=np.int64)
+    first = np.array(first_case, dtype=np.int64)
     kind_layers = [
         (tuple(n[c].tolist()), tuple(tau[c].tolist()), tuple(g[c].tolist())) for c in first
     ]

@@ -1711,3 +1711,43 @@ def test_edge_pieces_only_where_a_critical_angle_is_near_an_edge():
     h = 0.5 - math.sqrt(1.0 - (1.3 / 1.5) ** 2)
     offsets = np.sort(np.cos(np.radians(pieces)) - 0.5)
     np.testing.assert_allclose(offsets, h / 3.0 * 3.0 ** np.arange(offsets.size), rtol=1e-7)
+
+
+def test_an_interrupt_anywhere_in_the_tables_is_a_keyboard_interrupt():
+    """Ctrl-C during the tables (a sweep's run computes them between cases) must come out
+    as KeyboardInterrupt, wherever it lands: numpy turns an exception raised in its Python
+    helpers for structured arrays into "TypeError: Cannot compare structured arrays",
+    so the tables must not go through them (``np.unique(axis=0)`` did, and an
+    interrupted sweep reported a failed run instead of "interrupted"). The signal
+    handler runs between Python calls; each call of a small sweep's tables is tried."""
+    import sys
+
+    lay = functools.partial(Layer, albedo=0.9, g=0.5, n=1.4)
+    stacks = [Stack([lay(optical_depth=t)]) for t in (0.5, 1.0, 0.5)]
+    args = (stacks, [0.0, 0.5], np.linspace(0, np.pi / 2, 5), np.linspace(0, 2 * np.pi, 3))
+    ref = an.single_scatter_tables(*args)
+    calls = [0]
+
+    def interrupt_at(k):
+        def trace(frame, event, arg):
+            calls[0] += 1
+            if calls[0] == k:
+                raise KeyboardInterrupt
+            return None
+
+        return trace
+
+    k, out = 0, None
+    while out is None:
+        k += 1
+        calls[0] = 0
+        sys.settrace(interrupt_at(k))
+        try:
+            out = an.single_scatter_tables(*args)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            sys.settrace(None)
+    # k is past the last call: the whole computation ran, to the same numbers
+    assert k > 50
+    assert np.array_equal(out[0], ref[0]) and np.array_equal(out[1], ref[1])
