@@ -6,7 +6,9 @@ import sys
 if __name__ == "__main__":
     try:
         from sss.cli import main
-    except KeyboardInterrupt:  # Ctrl-C while it loads: nothing started yet
+
+        rc = main()
+    except KeyboardInterrupt:  # Ctrl-C while it loads, or before main() handles it
         print("interrupted", file=sys.stderr)
-        sys.exit(1)
-    sys.exit(main())
+        rc = 1
+    sys.exit(rc)

@@ -685,23 +685,23 @@ def _check_interrupt() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``run_sim.py``; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    quiet_openmp()
-    warnings.formatwarning = _plain_warning
-    if argv and argv[0] in SUBCOMMANDS:  # run_sim.py infer ... / run_sim.py study ...
-        import importlib
+    where: dict = {}  # the parsed arguments and the output path, once known
+    try:
+        quiet_openmp()
+        warnings.formatwarning = _plain_warning
+        if argv and argv[0] in SUBCOMMANDS:  # run_sim.py infer ... / run_sim.py study ...
+            import importlib
 
-        return int(importlib.import_module(SUBCOMMANDS[argv[0]]).main(argv[1:]) or 0)
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
-        return int(exc.code or 0)
-    where: dict[str, Path] = {}  # the output path, once known
-    try:
-        return _main(args, where)
+            return int(importlib.import_module(SUBCOMMANDS[argv[0]]).main(argv[1:]) or 0)
+        try:
+            args = where["args"] = build_parser().parse_args(argv)
+        except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
+            return int(exc.code or 0)
+        with _interruptible():  # from the loading of the config to the figure
+            return _main(args, where)
     except KeyboardInterrupt:  # outside the run's own handling: loading, the figure
         out = where.get("out")
-        kept = None if out is None else _kept(out, args)
+        kept = None if out is None else _kept(out, where["args"])
         print(f"interrupted{f' ({kept})' if kept else ''}", file=sys.stderr)
         return EXIT_FAILURE
 
@@ -728,8 +728,8 @@ def _main(args, where: dict) -> int:  # noqa: ANN001
     from .io import ResultFileConflict
 
     try:
-        with _interruptible():
-            return _run(args, plan, out)
+        _check_interrupt()  # a Ctrl-C that a callback swallowed while the config loaded
+        return _run(args, plan, out)
     except ResultFileConflict as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -816,6 +816,17 @@ def test_an_interrupted_overwrite_run_says_to_resume_without_overwrite(
     assert "resuming" in capsys.readouterr().out
 
 
+class _Thing:
+    """Something a weakref can point to."""
+
+
+def _ctrl_c(ref) -> None:  # noqa: ANN001 (a weakref callback)
+    """A weakref callback during which SIGINT arrives."""
+    os.kill(os.getpid(), signal.SIGINT)
+    for _ in range(10_000):  # the handler runs in this frame
+        pass
+
+
 def test_a_ctrl_c_that_a_weakref_callback_swallows_is_kept_and_not_printed(monkeypatch):
     """SIGINT while Python runs a weakref callback: the KeyboardInterrupt the handler
     raises there is dropped by Python and went to sys.unraisablehook, which printed it
@@ -830,21 +841,13 @@ def test_a_ctrl_c_that_a_weakref_callback_swallows_is_kept_and_not_printed(monke
     seen = []
     monkeypatch.setattr(sys, "unraisablehook", lambda info: seen.append(info.exc_type))
 
-    class Thing:
-        pass
-
-    def ctrl_c(ref):
-        os.kill(os.getpid(), signal.SIGINT)
-        for _ in range(10_000):  # the handler runs in this frame
-            pass
-
     def fails(ref):
         raise ValueError("a callback's own error")
 
     with pytest.raises(KeyboardInterrupt):
         with _interruptible():
-            a, b = Thing(), Thing()
-            refs = [weakref.ref(a, ctrl_c), weakref.ref(b, fails)]
+            a, b = _Thing(), _Thing()
+            refs = [weakref.ref(a, _ctrl_c), weakref.ref(b, fails)]
             del a, b
             _check_interrupt()  # the run's check after a wave
     assert seen == [ValueError] and len(refs) == 2
@@ -873,3 +876,80 @@ def test_interruptible_restores_unraisablehook_when_ctrl_c_hits_the_restore(monk
         assert sys.unraisablehook is not before
     assert sys.unraisablehook is before
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_ctrl_c_at_any_point_of_a_run_exits_1_and_the_rerun_resumes(tmp_path, capsys):
+    """A Ctrl-C at the k-th Python call of a sweep's run (the SIGINT handler of the
+    moment called there, as Python calls it between bytecodes: parsing, loading, the
+    cases, the tables, the commits, the closing of the file), for k spread over the whole
+    run: exit 1 with 'interrupted' last and no other message, and the rerun of the same
+    command ends the sweep with the numbers of an uninterrupted run. (Ctrl-C while the
+    parser was built escaped main(); one while the tables compared stacks was reported as
+    a failed run.)"""
+    cfg = _write(tmp_path, SWEEP)
+    ref = tmp_path / "ref.h5"
+    assert main([str(cfg), "--out", str(ref), "--quiet"]) == 0
+    capsys.readouterr()
+    calls = [0, 0]  # calls so far, the call to interrupt (0: none)
+
+    def trace(frame, event, arg):
+        calls[0] += 1
+        if calls[0] == calls[1]:  # what Python does on SIGINT: call the handler of now
+            signal.getsignal(signal.SIGINT)(signal.SIGINT, frame)
+        return None
+
+    def run(out: Path, k: int) -> int:
+        argv = [str(cfg), "--out", str(out), "--quiet"]
+        calls[:] = [0, k]
+        sys.settrace(trace)
+        try:
+            return main(argv)
+        finally:
+            sys.settrace(None)
+
+    assert run(tmp_path / "count.h5", 0) == 0
+    total = calls[0]
+    assert total > 10_000
+    capsys.readouterr()
+    # from call 2: call 1 enters main() itself (run_sim.py catches that one)
+    for i, k in enumerate(np.unique(np.geomspace(2, total - 1, 14).astype(int))):
+        out = tmp_path / f"int{i}.h5"
+        try:
+            rc = run(out, int(k))
+        except KeyboardInterrupt:
+            pytest.fail(f"a Ctrl-C at call {k} of {total} escaped main()")
+        err = capsys.readouterr().err
+        if calls[0] < k:  # this run made fewer calls than the first (caches were warm)
+            assert rc == 0 and not err, err
+            continue
+        lines = err.strip().splitlines()
+        assert rc == 1 and len(lines) == 1 and lines[0].startswith("interrupted"), (k, err)
+        assert main([str(cfg), "--out", str(out), "--quiet"]) == 0, capsys.readouterr().err
+        _assert_same_numbers(out, ref)
+
+
+def test_a_ctrl_c_swallowed_while_the_config_loads_stops_the_run(tmp_path, monkeypatch, capsys):
+    """SIGINT while a weakref callback runs during the loading of the config: Python drops
+    the KeyboardInterrupt, and the run used to start and end as if nothing had been
+    pressed (the handler that records it was installed only for the run itself). Now the
+    run does not start: exit 1, 'interrupted', nothing written."""
+    import weakref
+
+    import sss.config
+
+    load = sss.config.load_config
+
+    def loading(*args, **kwargs):
+        thing = _Thing()
+        ref = weakref.ref(thing, _ctrl_c)
+        del thing  # the callback runs here, and Python drops what it raises
+        assert ref() is None
+        return load(*args, **kwargs)
+
+    monkeypatch.setattr(sss.config, "load_config", loading)
+    monkeypatch.setattr(sys, "unraisablehook", lambda info: None)
+    out = tmp_path / "s.h5"
+    rc = main([str(_write(tmp_path, SMALL)), "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 1 and err.strip() == "interrupted", err
+    assert not out.exists()
