@@ -61,6 +61,7 @@ import functools
 import hashlib
 import importlib.metadata
 import io
+import itertools
 import json
 import math
 import os
@@ -879,6 +880,18 @@ _JHEADER_CASE = -1
 _U32 = struct.Struct("<I")
 
 
+def _keep_aside(path: Path, suffix: str) -> Path:
+    """Move ``path`` to ``<path><suffix>``, or to ``<path><suffix>.2``, ``.3``, ... when
+    that name is taken (a file kept aside earlier is not replaced; the writer's lock keeps
+    other sss writers out); returns the new name."""
+    for k in itertools.count(1):
+        aside = path.with_name(path.name + suffix + (f".{k}" if k > 1 else ""))
+        if not (aside.exists() or aside.is_symlink()):
+            os.replace(path, aside)
+            return aside
+    raise AssertionError("unreachable")
+
+
 def _journal_head(case: int, payload_len: int, payload_crc: int) -> bytes:
     first = _JHEAD_CRC.pack(_JMAGIC, _JVERSION, case, payload_len, payload_crc)
     return first + _U32.pack(zlib.crc32(first))
@@ -1337,7 +1350,8 @@ class ResultWriter:
         main file, from the first commit to :meth:`close`), the lock ``<path>.lock`` (held
         from the start to :meth:`close`: a second writer of ``path`` is refused) and,
         briefly, ``<path>.tmp``. A damaged main file beside an intact journal of the same
-        batch is moved to ``<path>.damaged`` and its cases are taken from the journal.
+        batch is moved to ``<path>.damaged`` (``.damaged.2``, ... when that is taken) and its
+        cases are taken from the journal.
     config_toml : str
         Resolved config text; stored as the file attribute ``config_toml`` and used to
         decide whether an existing file may be resumed.
@@ -1531,8 +1545,7 @@ class ResultWriter:
                 reason = getattr(exc, "reason", str(exc))
                 where = "it is left in place"
                 if not self._read_only:
-                    damaged = self.path.with_name(self.path.name + ".damaged")
-                    os.replace(self.path, damaged)
+                    damaged = _keep_aside(self.path, ".damaged")
                     where = f"it is kept as {damaged}"
                 warnings.warn(
                     f"{self.path} is damaged ({reason}; {where}): the finished cases of its "

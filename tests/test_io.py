@@ -1107,6 +1107,17 @@ def test_a_damaged_results_file_beside_its_journal_resumes_from_the_journal(tmp_
     write_all(ref, 4)
     assert_same_variables(path, ref)
     assert path.with_name("r.h5.damaged").read_bytes() == data[: len(data) // 2]
+    # damaged again: the first damaged file is kept, the second goes beside it
+    second = path.read_bytes()
+    w = ResultWriter(path, CONFIG, 4, commit_interval_s=3600.0, overwrite=True)
+    commit_case(w, 0)
+    w.flush()
+    _kill(w)
+    path.write_bytes(second[:100])
+    with pytest.warns(UserWarning, match=r"it is kept as .*r\.h5\.damaged\.2\)"):
+        ResultWriter(path, CONFIG, 4).close()
+    assert path.with_name("r.h5.damaged").read_bytes() == data[: len(data) // 2]
+    assert path.with_name("r.h5.damaged.2").read_bytes() == second[:100]
     # without a journal, a damaged file is still refused
     path.write_bytes(data[: len(data) // 2])
     with pytest.raises(ResultFileConflict, match="is not an sss results file"):
