@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import functools
 import math
-import numbers
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
@@ -49,6 +48,7 @@ from numba import njit, prange
 from numpy.polynomial.legendre import leggauss
 from numpy.typing import ArrayLike, NDArray
 
+from .checks import check_int
 from .fresnel import _fresnel_reflectance, _refracted_cos, reflectance
 from .phase import _hg_density
 from .stack import Stack, _numbers, _real_in, check_stack
@@ -125,15 +125,6 @@ def _check_edges(name: str, value: ArrayLike, upper: float) -> NDArray[np.float6
     if np.any(np.diff(x) <= 0.0):
         raise ValueError(f"{name} must be strictly increasing")
     return x
-
-
-def _check_count(name: str, value: int, lo: int) -> int:
-    """A whole number ``>= lo`` (an int, or a float or numpy number with an integral value)
-    as an int; ValueError naming ``name`` otherwise (NaN, inf, None, arrays included)."""
-    ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-    if not (ok and math.isfinite(value) and int(value) == value and value >= lo):
-        raise ValueError(f"{name} = {value!r} outside allowed range: integer >= {lo}")
-    return int(value)
 
 
 def _check_albedo(albedo: float) -> float:
@@ -797,7 +788,7 @@ def _check_table_args(
         raise ValueError("theta_i must be a scalar or a 1-D array (degrees)")
     t_edges = _check_edges("theta_o_edges", theta_o_edges, 90.0)
     p_edges = _check_edges("phi_edges", phi_edges, 180.0)
-    return ti, t_edges, p_edges, _check_count("n_quad", n_quad, 1)
+    return ti, t_edges, p_edges, check_int("n_quad", n_quad, 1)
 
 
 def _rule_of(
@@ -1750,7 +1741,7 @@ def chandrasekhar_h(
     bad = ~((m >= 0.0) & (m <= 1.0))  # also catches NaN
     if np.any(bad):
         raise ValueError(f"mu must lie in the allowed range [0, 1], got {m[bad].ravel()[0]!r}")
-    s, q = _h_terms(m, a, _check_count("n_nodes", n_nodes, 2))
+    s, q = _h_terms(m, a, check_int("n_nodes", n_nodes, 2))
     return _shaped(1.0 / (s + q))
 
 

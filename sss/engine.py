@@ -22,6 +22,7 @@ import numpy as np
 
 from . import kernel
 from .analytic import omega_perp
+from .checks import check_int
 from .escape import escape_tables
 from .fresnel import _fresnel_reflectance
 from .result import Result
@@ -85,22 +86,6 @@ _STREAM_STRIDE = 2**32
 #: ``t * 2**32 + c``, so an angle may have at most ``2**32`` chunks (more would reuse the
 #: streams of the next angle).
 MAX_PHOTONS = _STREAM_STRIDE * kernel.CHUNK_SIZE
-
-
-def _check_int(name: str, value, lo: int, hi: int | None = None) -> int:
-    """``value`` as an int in ``[lo, hi]``: an integer, or a float of integral value
-    (``photons=1e5``, as in the configs and the other modules' arguments); ValueError
-    naming ``name`` and the range otherwise (bools, strings, NaN and inf included)."""
-    rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
-    integral = isinstance(value, numbers.Integral) or (
-        isinstance(value, numbers.Real) and math.isfinite(value) and float(value).is_integer()
-    )
-    if isinstance(value, (bool, np.bool_)) or not integral:
-        raise ValueError(f"{name} must be an integer in allowed range {rng}, got {value!r}")
-    v = int(value)
-    if v < lo or (hi is not None and v > hi):
-        raise ValueError(f"{name} = {v} outside allowed range {rng}")
-    return v
 
 
 def _check_progress(progress) -> None:
@@ -424,8 +409,8 @@ def plan_run(
                     f"{NEE_MAX_ABS_G}] for estimator = 'next-event' (its variance grows like "
                     "1 / (1 - |g|)^2; use the binned estimator)"
                 )
-        o = _check_int("theta_o_bins", theta_o_bins, 1, 1000)
-        p = _check_int("phi_bins", phi_bins, 1, 1000)
+        o = check_int("theta_o_bins", theta_o_bins, 1, 1000)
+        p = check_int("phi_bins", phi_bins, 1, 1000)
         centres = (np.arange(o) + 0.5) * (90.0 / o)
         phi = np.radians((np.arange(p) + 0.5) * (180.0 / p))
         extra = {
@@ -438,12 +423,12 @@ def plan_run(
         stack=stack,
         theta_i=angles,
         cos_i=np.cos(np.radians(angles)),
-        photons=_check_int("photons", photons, 1, MAX_PHOTONS),
-        seed=_check_int("seed", seed, 0, 2**63 - 1),
-        theta_o_bins=_check_int("theta_o_bins", theta_o_bins, 1, 1000),
-        phi_bins=_check_int("phi_bins", phi_bins, 1, 1000),
-        max_order=_check_int("max_order", max_order, 1, 1000),
-        max_interactions=_check_int("max_interactions", max_interactions, 1, 2**63 - 1),
+        photons=check_int("photons", photons, 1, MAX_PHOTONS),
+        seed=check_int("seed", seed, 0, 2**63 - 1),
+        theta_o_bins=check_int("theta_o_bins", theta_o_bins, 1, 1000),
+        phi_bins=check_int("phi_bins", phi_bins, 1, 1000),
+        max_order=check_int("max_order", max_order, 1, 1000),
+        max_interactions=check_int("max_interactions", max_interactions, 1, 2**63 - 1),
         tau=tau,
         albedo=albedo,
         g=g,
@@ -473,7 +458,7 @@ def check_threads(threads: int | None) -> int | None:
     """
     if threads is None:
         return None
-    return _check_int("threads", threads, 1, numba.config.NUMBA_NUM_THREADS)
+    return check_int("threads", threads, 1, numba.config.NUMBA_NUM_THREADS)
 
 
 class Reduced:
@@ -945,7 +930,7 @@ def simulate_to_precision(
         raise ValueError(f"tolerance must be a number in allowed range (0, 1), got {tolerance!r}")
     if not 0 < tolerance < 1:  # no float(): an int beyond the float range
         raise ValueError(f"tolerance = {tolerance!r} outside allowed range (0, 1)")
-    _check_int("max_photons", max_photons, 1, MAX_PHOTONS)
+    check_int("max_photons", max_photons, 1, MAX_PHOTONS)
     cap = plan_run(
         stack, theta_i, max_photons, seed, theta_o_bins, phi_bins, max_order, max_interactions
     )

@@ -74,6 +74,7 @@ from numpy.polynomial.legendre import leggauss
 from numpy.typing import ArrayLike, NDArray
 
 from . import mcmc as _mcmc
+from .checks import check_int
 from .jsonvalue import jsonable
 from .mcmc import chain_layout
 from .models import MODELS, ModelSpec
@@ -484,17 +485,6 @@ class _BinAverager:
 # --------------------------------------------------------------------------------------
 
 
-def _check_int(name: str, value: Any, lo: int, hi: float = math.inf) -> int:
-    """An integer option in ``[lo, hi]``; ValueError naming it and the range otherwise."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        if not (isinstance(value, (float, np.floating)) and float(value).is_integer()):
-            raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
-    v = int(value)
-    if not lo <= v <= hi:
-        raise ValueError(f"{name} = {v} outside allowed range [{lo}, {hi}]")
-    return v
-
-
 def _resolve_table(
     table: Result | Results | str | os.PathLike, case: int
 ) -> tuple[Result, str | None, int | None]:
@@ -513,7 +503,7 @@ def _resolve_table(
     from .io import Results
 
     if isinstance(table, Results):
-        c = _check_int("case", case, 0, table.cases - 1)
+        c = check_int("case", case, 0, table.cases - 1)
         return table.case(c), os.fspath(table.path), c
     raise ValueError(
         "table must be a sss.result.Result, an sss.io.Results or the path of an sss HDF5 "
@@ -532,7 +522,7 @@ def _select_theta(result: Result, theta_i_index: int | Sequence[int] | None) -> 
             "theta_i_index must be None, an integer or a non-empty sequence of integers in "
             f"[0, {n_t - 1}]"
         )
-    idx = [_check_int("theta_i_index", v, -n_t, n_t - 1) % n_t for v in raw]
+    idx = [check_int("theta_i_index", v, -n_t, n_t - 1) % n_t for v in raw]
     return np.unique(np.asarray(idx, dtype=np.intp))
 
 
@@ -744,11 +734,11 @@ def fit_model(
     n_par = len(spec.params)
     if not isinstance(mcmc, (bool, np.bool_)):
         raise ValueError(f"mcmc must be True or False, got {mcmc!r}")
-    n_walkers = _check_int("n_walkers", n_walkers, 2 * n_par)
-    n_steps = _check_int("n_steps", n_steps, 1)
-    seed = _check_int("seed", seed, 0)
-    n_quad = _check_int("n_quad", n_quad, 1, 64)
-    n_restarts = _check_int("n_restarts", n_restarts, 0)
+    n_walkers = check_int("n_walkers", n_walkers, 2 * n_par)
+    n_steps = check_int("n_steps", n_steps, 1)
+    seed = check_int("seed", seed, 0)
+    n_quad = check_int("n_quad", n_quad, 1, 64)
+    n_restarts = check_int("n_restarts", n_restarts, 0)
     if mcmc:
         _mcmc.check_chain_size(n_walkers, n_steps, n_par)
     try:

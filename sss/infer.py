@@ -185,6 +185,7 @@ import tomli_w
 from numpy.typing import NDArray
 
 from . import mcmc as _mcmc
+from .checks import check_int
 from .cli import _positive_int as _positive  # run_sim.py's argument types, shared
 from .cli import _seed
 from .config import ConfigError, RunPlan, parse_config
@@ -1560,18 +1561,6 @@ class InferenceResult:
         }
 
 
-def _check_int(name: str, value: Any, lo: int) -> int:
-    """An integer argument ``>= lo`` (an integral float counts); ValueError naming it."""
-    ok = isinstance(value, (int, np.integer)) or (
-        isinstance(value, (float, np.floating)) and float(value).is_integer()
-    )
-    if isinstance(value, (bool, np.bool_)) or not ok:
-        raise ValueError(f"{name} must be an integer (allowed: >= {lo}), got {value!r}")
-    if int(value) < lo:
-        raise ValueError(f"{name} = {int(value)} (allowed: >= {lo})")
-    return int(value)
-
-
 def _forward_model(
     prior: PriorConfig,
     obs: Observations,
@@ -1749,10 +1738,10 @@ def infer(
             f"surrogate must be the path of a surrogate table or None, got "
             f"{type(surrogate).__name__}"
         )
-    n_walkers = _check_int("n_walkers", n_walkers, 1)
-    n_steps = _check_int("n_steps", n_steps, 2)
-    seed = _check_int("seed", seed, 0)
-    data_case = _check_int("data_case", data_case, 0)
+    n_walkers = check_int("n_walkers", n_walkers, 1)
+    n_steps = check_int("n_steps", n_steps, 2)
+    seed = check_int("seed", seed, 0)
+    data_case = check_int("data_case", data_case, 0)
     prior = prior_config if isinstance(prior_config, PriorConfig) else load_prior(prior_config)
     d = len(prior.unknowns)
     if n_walkers < 2 * d or n_walkers % 2:

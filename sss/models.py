@@ -73,7 +73,6 @@ from __future__ import annotations
 
 import functools
 import math
-import numbers
 import reprlib
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -82,6 +81,7 @@ import numpy as np
 from numpy.polynomial.legendre import leggauss
 from numpy.typing import ArrayLike, NDArray
 
+from .checks import check_int
 from .fresnel import conductor_reflectance, reflectance
 from .stack import _numbers, _real
 
@@ -196,21 +196,6 @@ def _check_range(
     if not (above and below):
         raise ValueError(f"{name} = {x!r} outside allowed range {allowed}")
     return x
-
-
-def _check_count(name: str, value: object, lo: int, hi: int) -> int:
-    """An integer option in [lo, hi]; ValueError naming it otherwise (also inf, NaN)."""
-    ok = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-    if ok and isinstance(value, numbers.Integral):
-        ok = lo <= value <= hi
-    elif ok:
-        x = float(value)
-        ok = math.isfinite(x) and x.is_integer() and lo <= x <= hi
-    if not ok:
-        raise ValueError(
-            f"{name} = {reprlib.repr(value)} outside allowed range: integer in [{lo}, {hi}]"
-        )
-    return int(value)
 
 
 def _check_roughness(m: float, distribution: str) -> float:
@@ -1041,9 +1026,9 @@ def directional_albedo(
     else:
         raise ValueError(f"model must be one of {sorted(MODELS)} or a callable, got {model!r}")
     ti = _check_theta("theta_i", theta_i)
-    n_theta = _check_count("n_theta", n_theta, 1, _N_QUAD_MAX)
-    n_phi = _check_count("n_phi", n_phi, 1, _N_QUAD_MAX)
-    levels = _check_count("levels", levels, 0, _LEVELS_MAX)
+    n_theta = check_int("n_theta", n_theta, 1, _N_QUAD_MAX)
+    n_phi = check_int("n_phi", n_phi, 1, _N_QUAD_MAX)
+    levels = check_int("levels", levels, 0, _LEVELS_MAX)
     phi, w_phi = _graded_rule(0.0, np.pi, np.pi, n_phi, levels)
     phi_deg = np.degrees(phi)
     out = np.empty(ti.shape)

@@ -116,6 +116,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .checks import check_int
 from .jsonvalue import jsonable
 from .stack import Layer, Stack, check_stack
 
@@ -882,16 +883,8 @@ def compute_map(
         isinstance(table_tolerance, (int, float)) and 0.0 < table_tolerance < 1.0
     ):
         raise ValueError(f"table_tolerance = {table_tolerance!r} outside allowed range (0, 1)")
-    if isinstance(max_photons, bool) or not isinstance(max_photons, (int, np.integer)):
-        raise ValueError(f"max_photons must be an integer >= 2, got {max_photons!r}")
-    if max_photons < 2:
-        raise ValueError(f"max_photons = {max_photons} outside allowed range >= 2")
-    if isinstance(max_cell_interactions, bool) or not (
-        isinstance(max_cell_interactions, (int, np.integer)) and max_cell_interactions >= 1
-    ):
-        raise ValueError(
-            f"max_cell_interactions = {max_cell_interactions!r} outside allowed range >= 1"
-        )
+    max_photons = check_int("max_photons", max_photons, 2)
+    max_cell_interactions = check_int("max_cell_interactions", max_cell_interactions, 1)
     threads = check_threads(threads)
     shape = tuple(axes[a].size for a in AXES)
     mc: dict[str, np.ndarray] = {}

@@ -26,6 +26,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy import stats as _st
 
+from .checks import check_int
+
 __all__ = [
     "Chi2Result",
     "ZCheck",
@@ -225,14 +227,10 @@ def max_abs_z_bound(n_bins: int, alpha: float = 1e-3) -> float:
         The two-sided Gaussian quantile ``z*`` (about 3.29 for one bin at alpha = 1e-3,
         4.89 for 1000 bins).
     """
-    integral = isinstance(n_bins, (int, np.integer)) or (
-        isinstance(n_bins, (float, np.floating)) and float(n_bins).is_integer()
-    )
-    if isinstance(n_bins, (bool, np.bool_)) or not integral or n_bins < 1:
-        raise ValueError(f"n_bins = {n_bins!r} outside allowed range: an integer >= 1")
+    n_bins = check_int("n_bins", n_bins, 1)
     if not 0.0 < alpha < 1.0:
         raise ValueError(f"alpha must lie in (0, 1), got {alpha}")
-    p = -np.expm1(np.log1p(-alpha) / int(n_bins))
+    p = -np.expm1(np.log1p(-alpha) / n_bins)
     return float(_st.norm.isf(0.5 * p))
 
 

@@ -895,12 +895,14 @@ def test_table_validation_names_argument(table):
         table(stack, [10.0], te, [0.0, 200.0])
     with pytest.raises(ValueError, match="phi_edges must be strictly increasing"):
         table(stack, [10.0], te, [0.0, 90.0, 90.0])
-    for bad in (0, 2.5, -3):
-        with pytest.raises(ValueError, match=r"n_quad .* allowed range"):
+    for bad in (0, -3):
+        with pytest.raises(ValueError, match=rf"^n_quad = {bad} outside allowed range >= 1$"):
             table(stack, [10.0], te, pe, n_quad=bad)
-    # not a number, or not finite: the same message, not int()'s TypeError/OverflowError
-    for bad in (float("nan"), float("inf"), -float("inf"), None, [4], np.array([4, 5]), "4"):
-        with pytest.raises(ValueError, match=r"n_quad = .* outside allowed range: integer >= 1"):
+    # not an integer, or not finite: named, not int()'s TypeError/OverflowError
+    for bad in (2.5, float("nan"), float("inf"), -float("inf"), None, [4], np.array([4, 5]), "4"):
+        with pytest.raises(
+            ValueError, match=r"^n_quad must be an integer in allowed range >= 1, got"
+        ):
             table(stack, [10.0], te, pe, n_quad=bad)
     np.testing.assert_array_equal(
         table(stack, [10.0], te, pe, n_quad=np.int64(4)), table(stack, [10.0], te, pe, n_quad=4)
@@ -924,9 +926,13 @@ def test_stack_and_node_count_validation_names_argument():
         an.single_scatter_tables([one_layer(), "slab"], [10.0], te, pe)
     with pytest.raises(ValueError, match=r"^stacks must be a sequence \(list\) of sss.Stack"):
         an.single_scatter_tables(one_layer(), [10.0], te, pe)
-    for bad in (float("nan"), float("inf"), None, 1, 2.5):
-        with pytest.raises(ValueError, match=r"n_nodes = .* outside allowed range: integer >= 2"):
+    for bad in (float("nan"), float("inf"), None, 2.5):
+        with pytest.raises(
+            ValueError, match=r"^n_nodes must be an integer in allowed range >= 2, got"
+        ):
             an.chandrasekhar_h(0.5, 0.9, n_nodes=bad)
+    with pytest.raises(ValueError, match=r"^n_nodes = 1 outside allowed range >= 2$"):
+        an.chandrasekhar_h(0.5, 0.9, n_nodes=1)
 
 
 # ---------------------------------------------------------------------------------------

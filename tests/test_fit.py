@@ -302,15 +302,15 @@ def test_validation_errors(mc_table):
     with pytest.raises(ValueError, match="no usable bins"):
         fit_model(nan, "lambert")
     bad = [
-        ({"n_walkers": 7}, r"n_walkers = 7 outside allowed range \[8, inf\]"),
-        ({"n_walkers": 2.5}, "n_walkers must be an integer"),
-        ({"n_steps": 0}, r"n_steps = 0 outside allowed range \[1, inf\]"),
+        ({"n_walkers": 7}, r"^n_walkers = 7 outside allowed range >= 8$"),
+        ({"n_walkers": 2.5}, r"^n_walkers must be an integer in allowed range >= 8, got 2\.5$"),
+        ({"n_steps": 0}, r"^n_steps = 0 outside allowed range >= 1$"),
         ({"seed": -1}, "seed"),
         ({"n_quad": 0}, "n_quad"),
         ({"n_restarts": -1}, "n_restarts"),
         ({"min_stderr_fraction": -0.1}, r"min_stderr_fraction .* \[0, inf\)"),
         ({"min_stderr_fraction": float("nan")}, "min_stderr_fraction"),
-        ({"theta_i_index": 5}, r"theta_i_index = 5 outside allowed range"),
+        ({"theta_i_index": 5}, r"theta_i_index = 5 outside allowed range \[-\d+, \d+\]"),
         ({"theta_i_index": []}, "theta_i_index"),
         ({"mcmc": "yes"}, "mcmc"),
         ({"model_kwargs": {"m": 0.1}}, "model_kwargs"),

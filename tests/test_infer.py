@@ -434,11 +434,11 @@ def test_bad_data_and_surrogates_are_refused(albedo, tmp_path):
 
 def test_bad_arguments_and_out_of_float_range_data_are_refused(albedo, tmp_path):
     bad = [
-        ({"n_walkers": 8.5}, r"n_walkers must be an integer \(allowed: >= 1\), got 8\.5"),
-        ({"n_walkers": math.inf}, "n_walkers must be an integer"),
-        ({"n_steps": True}, "n_steps must be an integer"),
-        ({"seed": 1.5}, "seed must be an integer"),
-        ({"data_case": -1}, r"data_case = -1 \(allowed: >= 0\)"),
+        ({"n_walkers": 8.5}, r"^n_walkers must be an integer in allowed range >= 1, got 8\.5$"),
+        ({"n_walkers": math.inf}, "n_walkers must be an integer in allowed range >= 1, got inf"),
+        ({"n_steps": True}, "n_steps must be an integer in allowed range >= 2, got True"),
+        ({"seed": 1.5}, r"seed must be an integer in allowed range >= 0, got 1\.5"),
+        ({"data_case": -1}, r"^data_case = -1 outside allowed range >= 0$"),
         ({"surrogate": 5}, "surrogate must be the path"),
         ({"n_steps": 10**30}, r"n_walkers x n_steps = 32 x 10{30}: .* \(allowed: n_walk"),
     ]

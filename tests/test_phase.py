@@ -320,11 +320,11 @@ def test_stats_max_abs_z_bound():
         b = max_abs_z_bound(n, 0.01)
         assert -np.expm1(n * np.log1p(-2.0 * norm.sf(b))) == pytest.approx(0.01, rel=1e-9)
     assert max_abs_z_bound(1000) > max_abs_z_bound(10)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"n_bins = 0 outside allowed range >= 1"):
         max_abs_z_bound(0)
     # a fractional bin count was truncated without a word (2.7 bins gave the bound of 2)
     for bad in (2.7, True, "3", np.nan):
-        with pytest.raises(ValueError, match="n_bins = .* an integer >= 1"):
+        with pytest.raises(ValueError, match=r"n_bins must be an integer in allowed range >= 1"):
             max_abs_z_bound(bad)
     assert max_abs_z_bound(np.int64(7)) == max_abs_z_bound(7.0) == max_abs_z_bound(7)
 

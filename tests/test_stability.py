@@ -392,3 +392,24 @@ def test_packaged_map_refuses_diffusion_for_a_thin_layer(packaged, albedo):
     stack = layer(0.1, albedo)
     assert sm.error_estimate(packaged, stack, "diffusion", "R") == INF
     assert sm.error_estimate(packaged, stack, "diffusion", "table") == INF
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("max_photons", 1, "max_photons = 1 outside allowed range >= 2"),
+        ("max_photons", 2.5, "max_photons must be an integer in allowed range >= 2, got 2.5"),
+        ("max_photons", True, "max_photons must be an integer in allowed range >= 2, got True"),
+        ("max_cell_interactions", 0, "max_cell_interactions = 0 outside allowed range >= 1"),
+        (
+            "max_cell_interactions",
+            "9",
+            "max_cell_interactions must be an integer in allowed range >= 1, got '9'",
+        ),
+    ],
+)
+def test_compute_map_refuses_bad_counts_before_any_run(key, value, message):
+    """The integer options of compute_map: the package's one wording for integer
+    arguments (sss.checks), checked before any cell runs."""
+    with pytest.raises(ValueError, match="^" + message.replace(".", r"\.") + "$"):
+        sm.compute_map(albedos=[0.5], optical_depths=[1.0], gs=[0.0], ns=[1.0], **{key: value})
