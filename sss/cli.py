@@ -665,9 +665,9 @@ def _interruptible():
             return
         previous_hook(info)
 
-    signal.signal(signal.SIGINT, on_sigint)
-    sys.unraisablehook = unraisable
-    try:
+    try:  # installed inside: a Ctrl-C between the two still restores both
+        signal.signal(signal.SIGINT, on_sigint)
+        sys.unraisablehook = unraisable
         yield
     finally:
         try:
@@ -698,7 +698,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
             return int(exc.code or 0)
         with _interruptible():  # from the loading of the config to the figure
-            return _main(args, where)
+            rc = _main(args, where)
+            if rc == EXIT_OK:  # not reported yet: one a callback swallowed after the run
+                _check_interrupt()
+            return rc
     except KeyboardInterrupt:  # outside the run's own handling: loading, the figure
         out = where.get("out")
         kept = None if out is None else _kept(out, where["args"])

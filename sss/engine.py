@@ -183,7 +183,10 @@ class GroupKeys(Sequence):
             return True
         if self.n_groups == other.n_groups:
             return self.start == other.start
-        return list(self) == list(other)
+        # of different group counts, the keys are equal only while neither passes an
+        # angle's last group (the next key differs there): same first key, no wrap
+        first = self[0]
+        return first == other[0] and first[1] + len(self) <= min(self.n_groups, other.n_groups)
 
     def __hash__(self) -> int:  # equal key sequences share their length and ends
         return hash((len(self), self[0], self[-1]) if len(self) else ())
@@ -813,7 +816,8 @@ def run_many(
                     if j < _reduced_count(out, t):
                         raise ValueError(f"chunk {c} of angle {t}: its group is already reduced")
                     # a new group's tally starts as a copy of its first chunk's: the bits of
-                    # adding it to zeros (every tally sums terms >= 0, so there is no -0.0)
+                    # adding it to zeros (0.0 + x is x except for x = -0.0, and no slot
+                    # holds -0.0: run_block zeroes them to +0.0 and only adds to them)
                     out[key] = tuple(s[k0].copy() for s in slots)
                     if k1 > k0 + 1:
                         kernel.add_slots(*out[key], *slots, k0 + 1, k1)

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -827,6 +828,20 @@ def _ctrl_c(ref) -> None:  # noqa: ANN001 (a weakref callback)
         pass
 
 
+def _after_a_swallowed_ctrl_c(fn):  # noqa: ANN001, ANN202
+    """``fn``, called after a Ctrl-C that a weakref callback swallows (Python drops the
+    KeyboardInterrupt raised there)."""
+
+    def wrapped(*args, **kwargs):
+        thing = _Thing()
+        ref = weakref.ref(thing, _ctrl_c)
+        del thing  # the callback runs here
+        assert ref() is None
+        return fn(*args, **kwargs)
+
+    return wrapped
+
+
 def test_a_ctrl_c_that_a_weakref_callback_swallows_is_kept_and_not_printed(monkeypatch):
     """SIGINT while Python runs a weakref callback: the KeyboardInterrupt the handler
     raises there is dropped by Python and went to sys.unraisablehook, which printed it
@@ -834,8 +849,6 @@ def test_a_ctrl_c_that_a_weakref_callback_swallows_is_kept_and_not_printed(monke
     runs). The run's handler records the Ctrl-C (the run stops after its wave, as
     before) and no longer hands that KeyboardInterrupt to the hook; other unraisable
     exceptions still reach it."""
-    import weakref
-
     from sss.cli import _check_interrupt, _interruptible
 
     seen = []
@@ -876,6 +889,45 @@ def test_interruptible_restores_unraisablehook_when_ctrl_c_hits_the_restore(monk
         assert sys.unraisablehook is not before
     assert sys.unraisablehook is before
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_interruptible_restores_both_when_ctrl_c_hits_the_install(monkeypatch):
+    """A Ctrl-C right after the run's SIGINT handler is installed (here: raised, through
+    that handler, as the installing ``signal.signal`` returns): the handler and the hook
+    were installed before the ``try`` that restores them, so both stayed for the rest of
+    the process, and the next run's ``_interruptible`` installed nothing."""
+    from sss import cli
+
+    real_signal = signal.signal
+
+    def signal_then_ctrl_c(signum, handler):
+        previous = real_signal(signum, handler)
+        if handler is not signal.default_int_handler:
+            handler(signum, None)  # the Ctrl-C arrives: the new handler runs
+        return previous
+
+    before = sys.unraisablehook
+    monkeypatch.setattr(signal, "signal", signal_then_ctrl_c)
+    with pytest.raises(KeyboardInterrupt), cli._interruptible():
+        pytest.fail("the body runs after a Ctrl-C in the install")
+    assert sys.unraisablehook is before
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_ctrl_c_swallowed_after_the_last_wave_exits_1(tmp_path, monkeypatch, capsys):
+    """SIGINT while a weakref callback runs as the figure is drawn, after the last case
+    was stored: Python drops the KeyboardInterrupt, and the run exited 0 as if nothing
+    had been pressed. Now it exits 1 with the 'interrupted' line (the file is whole)."""
+    import sss.plot
+
+    monkeypatch.setattr(sss.plot, "plot_brdf", _after_a_swallowed_ctrl_c(sss.plot.plot_brdf))
+    monkeypatch.setattr(sys, "unraisablehook", lambda info: None)
+    out = tmp_path / "s.h5"
+    rc = main([str(_write(tmp_path, SMALL)), "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    assert err.strip().startswith(f"interrupted (finished cases are kept in {out}"), err
+    assert bool(load(out).done.all())
 
 
 def test_ctrl_c_at_any_point_of_a_run_exits_1_and_the_rerun_resumes(tmp_path, capsys):
@@ -933,20 +985,11 @@ def test_a_ctrl_c_swallowed_while_the_config_loads_stops_the_run(tmp_path, monke
     the KeyboardInterrupt, and the run used to start and end as if nothing had been
     pressed (the handler that records it was installed only for the run itself). Now the
     run does not start: exit 1, 'interrupted', nothing written."""
-    import weakref
-
     import sss.config
 
-    load = sss.config.load_config
-
-    def loading(*args, **kwargs):
-        thing = _Thing()
-        ref = weakref.ref(thing, _ctrl_c)
-        del thing  # the callback runs here, and Python drops what it raises
-        assert ref() is None
-        return load(*args, **kwargs)
-
-    monkeypatch.setattr(sss.config, "load_config", loading)
+    monkeypatch.setattr(
+        sss.config, "load_config", _after_a_swallowed_ctrl_c(sss.config.load_config)
+    )
     monkeypatch.setattr(sys, "unraisablehook", lambda info: None)
     out = tmp_path / "s.h5"
     rc = main([str(_write(tmp_path, SMALL)), "--out", str(out), "--quiet"])

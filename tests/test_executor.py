@@ -358,3 +358,26 @@ def test_group_keys_empty_slices_of_any_step():
             for step in (None, 1, -1, 2, -2):
                 assert list(keys[start:stop:step]) == listed[start:stop:step]
     assert list(GroupKeys(3, 0, 0)[::-1]) == [] and len(GroupKeys(2, 0, 4)[-9::-1]) == 0
+
+
+def test_group_keys_equality_is_that_of_their_lists_without_listing_them(monkeypatch):
+    """GroupKeys of different group counts are equal exactly when their key lists are
+    (compared in closed form: the lists of a plan of the most photons are gigabytes),
+    and equal ones hash alike; every small range of counts 1-7 is compared."""
+    import itertools
+
+    from sss.engine import GroupKeys
+
+    for n1, n2 in itertools.product([1, 2, 3, 5, 7], repeat=2):
+        for s1, s2, length in itertools.product(range(12), range(12), range(14)):
+            a, b = GroupKeys(n1, s1, s1 + length), GroupKeys(n2, s2, s2 + length)
+            assert (a == b) is (list(a) == list(b)), (a, b)
+            assert a != b or hash(a) == hash(b)
+
+    def listed(self):
+        raise AssertionError("the keys were listed")
+
+    monkeypatch.setattr(GroupKeys, "__iter__", listed)
+    big = GroupKeys(2**26, 0, 2**27)
+    assert big != GroupKeys(2**26 + 1, 0, 2**27)
+    assert GroupKeys(2**26, 5, 2**20) == GroupKeys(2**26 + 1, 5, 2**20)
