@@ -42,7 +42,8 @@ def check_int(name: str, value: object, lo: int, hi: int | None = None) -> int:
         ``value`` is not an integer, or ``"{name} = {v} outside allowed range {rng}"``
         when it is one outside the range; ``rng`` is ``[lo, hi]``, or ``>= lo`` when
         ``hi`` is None, and ``value`` is shown by :func:`reprlib.repr` (shortened), ``v``
-        in full (or by its number of digits beyond the 4300 that Python converts to text).
+        in full (a float as a float, an int of more than the 4300 digits that Python
+        converts to text by its number of digits).
     """
     rng = f">= {lo}" if hi is None else f"[{lo}, {hi}]"
     if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
@@ -54,7 +55,8 @@ def check_int(name: str, value: object, lo: int, hi: int | None = None) -> int:
             f"{name} must be an integer in allowed range {rng}, got {reprlib.repr(value)}"
         )
     if v < lo or (hi is not None and v > hi):
-        raise ValueError(f"{name} = {_int_text(v)} outside allowed range {rng}")
+        shown = repr(float(value)) if isinstance(value, (float, np.floating)) else _int_text(v)
+        raise ValueError(f"{name} = {shown} outside allowed range {rng}")
     return v
 
 
@@ -64,4 +66,5 @@ def _int_text(v: int) -> str:
     try:
         return str(v)
     except ValueError:
-        return f"an integer of {math.floor(math.log10(abs(v))) + 1} digits"
+        sign = "a negative" if v < 0 else "an"
+        return f"{sign} integer of {math.floor(math.log10(abs(v))) + 1} digits"

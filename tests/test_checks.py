@@ -48,9 +48,10 @@ REFUSED = [
     (0, 1, 100, "n = 0" + OUTSIDE),
     (101, 1, 100, "n = 101" + OUTSIDE),
     (np.int64(-7), 1, 100, "n = -7" + OUTSIDE),
-    (0.0, 1, 100, "n = 0" + OUTSIDE),
+    (0.0, 1, 100, "n = 0.0" + OUTSIDE),
+    (np.float32(200.0), 1, 100, "n = 200.0" + OUTSIDE),
     (10**400, 1, 100, f"n = {10**400}" + OUTSIDE),
-    (1e300, 1, 100, f"n = {int(1e300)}" + OUTSIDE),
+    (1e300, 1, 100, "n = 1e+300" + OUTSIDE),  # a float as a float, not 301 digits
     (-(10**400), 1, None, f"n = {-(10**400)} outside allowed range >= 1"),
     (0, 1, None, "n = 0 outside allowed range >= 1"),
     (2.5, 1, None, "n must be an integer in allowed range >= 1, got 2.5"),
@@ -85,3 +86,5 @@ def test_long_values_are_shortened():
         ValueError, match=r"^n = an integer of 5001 digits outside allowed range \[1, 100\]$"
     ):
         check_int("n", 10**5000, 1, 100)
+    with pytest.raises(ValueError, match=r"^n = a negative integer of 5001 digits outside"):
+        check_int("n", -(10**5000), 1, 100)
