@@ -72,6 +72,21 @@ CASES = {
 #: understate the parallel speedup).
 PHOTONS = 64 * CHUNK_SIZE
 
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux: ``/proc/cpuinfo``), else the platform's processor
+    name: the ratios of one CPU do not carry over to another."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name" and value.strip():
+                    return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 #: Original C MCML 1.2.2 interactions/s per core quoted for this class of machine
 #: (1.1-1.8e7/s); the reference when no MCML executable is given (``--mcml``).
 MCML_PER_CORE = 1.2e7
@@ -255,6 +270,7 @@ def run(
             "numba": numba.__version__,
             "numpy": np.__version__,
             "processor": platform.processor() or platform.machine(),
+            "cpu": cpu_model(),
         },
         "photons_per_run": photons,
         "timing": {

@@ -81,6 +81,7 @@ def run(
     from .cli import main, quiet_openmp
 
     quiet_openmp()  # as run_sim.py does, before this process's first parallel region
+    from .bench import cpu_model
     from .config import load_config
     from .engine import simulate
     from .kernel import CHUNK_SIZE
@@ -180,6 +181,7 @@ def run(
         report["per_case_storing_s"] = per_case - per_case_c
         report["per_case_parts_s"] = _parts(plan, photons, tmp)
     report["machine_cores"] = os.cpu_count()
+    report["machine_cpu"] = cpu_model()
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(report, indent=2) + "\n")

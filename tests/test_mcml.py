@@ -195,3 +195,25 @@ def test_bench_batch_cases_must_fill_its_grid(cases, capsys):
         bench_batch.main(["--cases", cases])
     assert exc.value.code == 2
     assert "multiple of 10" in capsys.readouterr().err
+
+
+def test_bench_names_the_cpu(tmp_path, monkeypatch):
+    """The benchmark files name the CPU they were measured on (the ratios of one CPU do
+    not carry over to another): /proc/cpuinfo's model name where there is one, the
+    platform's processor name otherwise."""
+    import builtins
+    import platform
+
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nvendor_id\t: X\nmodel name\t: Some CPU 9000\n")
+    real_open = builtins.open
+
+    def fake_open(path, *args, **kwargs):
+        return real_open(info if path == "/proc/cpuinfo" else path, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", fake_open)
+    assert bench.cpu_model() == "Some CPU 9000"
+    info.write_text("processor\t: 0\n")  # no model name: the platform's name
+    assert bench.cpu_model() == (platform.processor() or platform.machine())
+    info.unlink()
+    assert bench.cpu_model() == (platform.processor() or platform.machine())
